@@ -1,0 +1,126 @@
+<!--
+  Yaskawa Motoman MH5 with an eye-in-hand camera above an irregular metal block.
+
+  Our own MJCF, written from the facts in shared/reference/mh5-kinematics.md (joint origins,
+  axes, limits and speeds from Yaskawa's motoman_mh5_support URDF; masses are the plausible
+  uniform-density estimate, not a Yaskawa figure). Link geometry is simple capsules and boxes
+  sized like the real links; the robot has no collision geometry (contype/conaffinity 0): it
+  only moves in free space above the platform.
+
+  Frames: world = base_link (robot base on the floor, z up). The camera looks along the tool
+  axis (flange +x at q = 0); the site camera_optical_frame follows REP 103 (z forward, x right,
+  y down) and the MuJoCo camera eye_in_hand (which looks along its own -z, y up) sits on it.
+
+  Actuation: each joint has a position servo (kp) plus a velocity servo (kv) whose controls the
+  simulator sets to the reference position and velocity, i.e. PD tracking with velocity
+  feed-forward; gravity is compensated (gravcomp) so the arm follows the controller instead of
+  sagging. Joint torques are limited to the MH5's effort figures (actuatorfrcrange).
+-->
+<mujoco model="mh5_ibvs">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="0.002" integrator="implicitfast"/>
+
+  <visual>
+    <!-- offsamples=0 and a 1024 shadow map: on Mesa's CPU rasteriser the defaults (4x MSAA,
+         4096 shadow map) cost 30-60 ms a frame; these cost ~14 ms (bench-sim). -->
+    <quality shadowsize="1024" offsamples="0"/>
+    <global offwidth="480" offheight="360" fovy="45"/>
+    <headlight ambient="0.22 0.22 0.22" diffuse="0.15 0.15 0.15" specular="0 0 0"/>
+    <map znear="0.005" zfar="10"/>
+  </visual>
+
+  <default>
+    <default class="link">
+      <joint armature="0.1" damping="0.5"/>
+      <geom contype="0" conaffinity="0" rgba="0.12 0.32 0.70 1"/>
+    </default>
+    <default class="scene">
+      <geom contype="0" conaffinity="0"/>
+    </default>
+  </default>
+
+  <asset>
+    <texture name="floor" type="2d" builtin="checker" rgb1="0.32 0.30 0.28" rgb2="0.26 0.25 0.24"
+             width="256" height="256"/>
+    <material name="floor" texture="floor" texrepeat="8 8"/>
+    <!-- platform and block close in colour: the paper's hard case -->
+    <material name="platform" rgba="0.50 0.51 0.53 1" specular="0.15" shininess="0.2"/>
+    <material name="metal" rgba="0.58 0.58 0.60 1" specular="0.7" shininess="0.7"/>
+    <material name="camera" rgba="0.1 0.1 0.1 1"/>
+  </asset>
+
+  <worldbody>
+    <light name="key" pos="0.75 0.45 1.1" dir="-0.35 -0.45 -1" castshadow="true"
+           diffuse="0.75 0.75 0.72" specular="0.3 0.3 0.3" cutoff="60" exponent="2"/>
+    <light name="fill" pos="0.1 -0.6 0.9" dir="0.3 0.6 -1" castshadow="false"
+           diffuse="0.25 0.25 0.27" specular="0 0 0"/>
+    <geom name="floor" class="scene" type="plane" size="2 2 0.05" material="floor"/>
+
+    <!-- platform: top surface at z = 0.05 -->
+    <body name="platform" pos="0.40 0 0.025">
+      <geom name="platform" class="scene" type="box" size="0.30 0.24 0.025" material="platform"/>
+    </body>
+
+    <!-- irregular metal block, about 55 x 33 mm, 12 mm tall at its highest; its body pose is
+         set by SimConfig.block_xy_yaw. Asymmetric in both axes so Rz is unambiguous. -->
+    <body name="block" pos="0.40 0 0.05">
+      <geom name="block_body" class="scene" type="box" pos="0 0 0.004" size="0.0275 0.0165 0.004" material="metal"/>
+      <geom name="block_step" class="scene" type="box" pos="-0.014 0.003 0.010" size="0.0135 0.0135 0.002" material="metal"/>
+      <geom name="block_boss" class="scene" type="cylinder" pos="0.016 -0.006 0.009" size="0.0065 0.003" material="metal"/>
+      <geom name="block_rib" class="scene" type="box" pos="0.010 0.011 0.009" size="0.012 0.003 0.001" euler="0 0 0.35" material="metal"/>
+      <geom name="block_chamfer" class="scene" type="box" pos="0.025 0.013 0.004" size="0.006 0.006 0.0041" euler="0 0 0.785" material="metal"/>
+    </body>
+
+    <body name="base_link">
+      <geom name="base" class="link" type="cylinder" pos="0 0 0.09" size="0.11 0.09" mass="9.3"/>
+      <body name="link_1" pos="0 0 0.330" gravcomp="1">
+        <joint name="joint_1" class="link" axis="0 0 1" range="-2.9671 2.9671" actuatorfrcrange="-215.6 215.6"/>
+        <geom name="link_1" class="link" type="cylinder" pos="0 0 -0.12" size="0.085 0.12" mass="4.7"/>
+        <body name="link_2" pos="0.088 0 0" gravcomp="1">
+          <joint name="joint_2" class="link" axis="0 1 0" range="-1.1345 2.6180" actuatorfrcrange="-176.4 176.4"/>
+          <geom name="link_2" class="link" type="capsule" fromto="0 0 0 0 0 0.310" size="0.055" mass="6.5"/>
+          <body name="link_3" pos="0 0 0.310" gravcomp="1">
+            <joint name="joint_3" class="link" axis="0 -1 0" range="-1.2217 3.3161" actuatorfrcrange="-76.8 76.8"/>
+            <geom name="link_3" class="link" type="capsule" fromto="-0.03 0 0.02 0.05 0 0.04" size="0.05" mass="3.4"/>
+            <body name="link_4" pos="0 0 0.040" gravcomp="1">
+              <joint name="joint_4" class="link" axis="-1 0 0" range="-3.3161 3.3161" actuatorfrcrange="-44.7 44.7"/>
+              <geom name="link_4" class="link" type="capsule" fromto="0.05 0 0 0.27 0 0" size="0.04" mass="2.5"/>
+              <body name="link_5" pos="0.305 0 0" gravcomp="1">
+                <joint name="joint_5" class="link" axis="0 -1 0" range="-2.3562 2.3562" actuatorfrcrange="-18 18"/>
+                <geom name="link_5" class="link" type="capsule" fromto="0 -0.03 0 0 0.03 0" size="0.032" mass="0.56"/>
+                <body name="link_6" pos="0.080 0 0" gravcomp="1">
+                  <joint name="joint_6" class="link" axis="-1 0 0" range="-6.2832 6.2832" actuatorfrcrange="-18 18"/>
+                  <geom name="link_6" class="link" type="cylinder" fromto="-0.03 0 0 0 0 0" size="0.03" mass="0.06"
+                        rgba="0.6 0.6 0.6 1"/>
+                  <site name="flange" pos="0 0 0"/>
+                  <!-- camera body: 55 mm long housing ahead of the flange; the optical centre is
+                       0.06 m beyond the flange along the tool axis -->
+                  <geom name="camera_housing" class="link" type="box" pos="0.0275 0 0.035"
+                        size="0.0275 0.02 0.015" material="camera" mass="0.15"/>
+                  <site name="camera_optical_frame" pos="0.06 0 0" xyaxes="0 -1 0 0 0 -1"/>
+                  <camera name="eye_in_hand" pos="0.06 0 0" xyaxes="0 -1 0 0 0 1" fovy="45"/>
+                </body>
+              </body>
+            </body>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+
+  <!-- PD tracking with velocity feed-forward: force = kp (q_ref - q) + kv (qd_ref - qd) -->
+  <actuator>
+    <position name="joint_1_pos" joint="joint_1" kp="4000"/>
+    <position name="joint_2_pos" joint="joint_2" kp="4000"/>
+    <position name="joint_3_pos" joint="joint_3" kp="3000"/>
+    <position name="joint_4_pos" joint="joint_4" kp="800"/>
+    <position name="joint_5_pos" joint="joint_5" kp="800"/>
+    <position name="joint_6_pos" joint="joint_6" kp="500"/>
+    <velocity name="joint_1_vel" joint="joint_1" kv="250"/>
+    <velocity name="joint_2_vel" joint="joint_2" kv="250"/>
+    <velocity name="joint_3_vel" joint="joint_3" kv="180"/>
+    <velocity name="joint_4_vel" joint="joint_4" kv="40"/>
+    <velocity name="joint_5_vel" joint="joint_5" kv="40"/>
+    <velocity name="joint_6_vel" joint="joint_6" kv="25"/>
+  </actuator>
+</mujoco>

@@ -1,0 +1,270 @@
+"""MuJoCo simulation of the MH5 with its eye-in-hand camera (no ROS).
+
+``MH5Sim`` steps the physics, turns Cartesian camera velocity commands (vx, vy, vz, wz in
+``base_link``) into joint motion through :class:`~cnn_ibvs_ros.kinematics.CameraKinematics`,
+keeps the camera inside a workspace box, renders the camera and reports the ground-truth
+4-DOF camera pose.  Rendering needs a GL context (``MUJOCO_GL=egl`` headless); the context
+belongs to the thread that created the sim, so call :meth:`MH5Sim.render` from that thread.
+"""
+import math
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from cnn_ibvs_ros.kinematics import CAMERA_SITE, JOINT_NAMES, CameraKinematics, pose4_from_site
+
+MODEL_PATH = Path(__file__).parent / 'assets' / 'mh5_scene.xml'
+CAMERA_NAME = 'eye_in_hand'
+PLATFORM_TOP_Z = 0.05
+BLOCK_HEIGHT = 0.012
+WALL_BRAKE_TIME = 0.05  # s, time constant of the approach to a workspace wall
+
+
+@dataclass
+class SimConfig:
+    """Simulator settings; every field has the documented default (config/mh5_sim.yaml)."""
+
+    width: int = 480
+    height: int = 360
+    fovy_deg: float = 45.0                   # vertical field of view (horizontal 57.8 deg at 4:3)
+    block_xy_yaw: tuple = (0.40, 0.0, 0.0)   # block centre x, y (m) and yaw (rad) on the platform
+    home_joints_deg: tuple = (0.0, 5.0, -24.0, 0.0, -61.0, 0.0)
+    workspace_min: tuple = (0.32, -0.09, 0.28)   # camera optical centre box in base_link (m)
+    workspace_max: tuple = (0.48, 0.09, 0.50)
+    max_linear_speed: float = 0.25           # m/s, per axis
+    max_angular_speed: float = 1.5           # rad/s
+    seed: int = 0
+
+    @classmethod
+    def from_dict(cls, values):
+        """Build from a mapping, refusing unknown keys (a typo must not pass silently)."""
+        known = {f.name for f in fields(cls)}
+        unknown = set(values) - known
+        if unknown:
+            raise ValueError(f'unknown simulator setting(s): {sorted(unknown)}; known: {sorted(known)}')
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
+
+@dataclass
+class _Appearance:
+    light_pos: np.ndarray = field(default=None)
+    light_dir: np.ndarray = field(default=None)
+    light_diffuse: np.ndarray = field(default=None)
+    mat_rgba: np.ndarray = field(default=None)
+    headlight_ambient: np.ndarray = field(default=None)
+
+
+class MH5Sim:
+    """The simulated MH5, its camera and the scene.  Deterministic for a given seed."""
+
+    def __init__(self, config=None, render=True):
+        self.config = config or SimConfig()
+        c = self.config
+        self.model = mujoco.MjModel.from_xml_path(str(MODEL_PATH))
+        self.model.vis.global_.offwidth = max(c.width, self.model.vis.global_.offwidth)
+        self.model.vis.global_.offheight = max(c.height, self.model.vis.global_.offheight)
+        self.model.cam(CAMERA_NAME).fovy[0] = c.fovy_deg
+        block = self.model.body('block')
+        bx, by, byaw = c.block_xy_yaw
+        block.pos[:] = (bx, by, PLATFORM_TOP_Z)
+        block.quat[:] = (math.cos(byaw / 2), 0.0, 0.0, math.sin(byaw / 2))
+        self.data = mujoco.MjData(self.model)
+        self.kin = CameraKinematics(self.model)
+        self.rng = np.random.default_rng(c.seed)
+        self._site = self.model.site(CAMERA_SITE).id
+        self._pos_act = np.array([self.model.actuator(f'{n}_pos').id for n in JOINT_NAMES])
+        self._vel_act = np.array([self.model.actuator(f'{n}_vel').id for n in JOINT_NAMES])
+        self._ws_min = np.array(c.workspace_min, dtype=float)
+        self._ws_max = np.array(c.workspace_max, dtype=float)
+        self._appearance = self._read_appearance()
+        self._renderer = mujoco.Renderer(self.model, c.height, c.width) if render else None
+        self.home_q = np.radians(c.home_joints_deg)
+        self._command = np.zeros(4)
+        self.reset()
+
+    # -- state ---------------------------------------------------------------------------
+    @property
+    def timestep(self):
+        """Physics step (s)."""
+        return float(self.model.opt.timestep)
+
+    @property
+    def time(self):
+        """Simulated time (s) since construction."""
+        return float(self.data.time)
+
+    @property
+    def block_xy_yaw(self):
+        """Block centre x, y (m) and yaw (rad)."""
+        return tuple(self.config.block_xy_yaw)
+
+    @property
+    def block_top_z(self):
+        """Height (m) of the block's highest face; standoff = camera z - block_top_z."""
+        return PLATFORM_TOP_Z + BLOCK_HEIGHT
+
+    @property
+    def workspace(self):
+        """(min, max) corners of the camera workspace box (m)."""
+        return self._ws_min.copy(), self._ws_max.copy()
+
+    def camera_pose(self):
+        """Ground-truth 4-DOF camera pose (x, y, z, Rz) from the physics state."""
+        return pose4_from_site(self.data.site_xpos[self._site], self.data.site_xmat[self._site])
+
+    def camera_tilt(self):
+        """Angle (rad) between the optical axis and straight down, from the physics state."""
+        axis = self.data.site_xmat[self._site].reshape(3, 3)[:, 2]
+        return float(np.arccos(np.clip(-axis[2], -1.0, 1.0)))
+
+    def joint_positions(self):
+        """Measured joint positions (rad), joint_1..joint_6."""
+        return self.data.qpos[self.kin.qadr].copy()
+
+    def joint_velocities(self):
+        """Measured joint velocities (rad/s), joint_1..joint_6."""
+        return self.data.qvel[self.kin.dadr].copy()
+
+    joint_names = JOINT_NAMES
+
+    def intrinsics(self):
+        """Pinhole intrinsics of the rendered image (pixels), consistent with ``render()``."""
+        c = self.config
+        fy = 0.5 * c.height / math.tan(math.radians(c.fovy_deg) / 2.0)
+        return {'fx': fy, 'fy': fy, 'cx': (c.width - 1) / 2.0, 'cy': (c.height - 1) / 2.0,
+                'width': c.width, 'height': c.height}
+
+    # -- motion --------------------------------------------------------------------------
+    def _hold(self, q):
+        self.data.qpos[self.kin.qadr] = q
+        self.data.qvel[:] = 0.0
+        self.data.ctrl[self._pos_act] = q
+        self.data.ctrl[self._vel_act] = 0.0
+        self._q_ref = np.array(q, dtype=float)
+        self._command = np.zeros(4)
+        mujoco.mj_forward(self.model, self.data)
+
+    def reset(self):
+        """Put the arm at the home pose, at rest, with a zero command."""
+        self._hold(self.home_q)
+
+    def in_workspace(self, pose, tol=1e-9):
+        """Whether the position of ``pose`` lies inside the workspace box."""
+        p = np.asarray(pose[:3], dtype=float)
+        return bool(np.all(p >= self._ws_min - tol) and np.all(p <= self._ws_max + tol))
+
+    def place(self, pose):
+        """Jump the camera to 4-DOF ``pose`` (straight down), at rest.
+
+        Raises ValueError when the pose is outside the workspace box or not reachable.
+        """
+        pose = np.asarray(pose, dtype=float)
+        if pose.shape != (4,) or not np.all(np.isfinite(pose)):
+            raise ValueError(f'a pose is 4 finite numbers (x, y, z, rz), got {pose.tolist()}')
+        if not self.in_workspace(pose):
+            raise ValueError(f'pose {np.round(pose, 4).tolist()} is outside the workspace box '
+                             f'{self._ws_min.tolist()}..{self._ws_max.tolist()}')
+        self._hold(self.kin.solve_ik(pose, self.home_q))
+
+    def random_pose(self, rz_range=math.radians(30.0)):
+        """A uniformly random pose in the workspace box with |Rz| <= rz_range (seeded)."""
+        xyz = self.rng.uniform(self._ws_min, self._ws_max)
+        return np.append(xyz, self.rng.uniform(-rz_range, rz_range))
+
+    def set_command(self, twist):
+        """Set the Cartesian command (vx, vy, vz, wz); it is clamped to the speed limits."""
+        twist = np.asarray(twist, dtype=float)
+        if twist.shape != (4,) or not np.all(np.isfinite(twist)):
+            raise ValueError(f'a command is 4 finite numbers (vx, vy, vz, wz), got {twist.tolist()}')
+        lin = self.config.max_linear_speed
+        ang = self.config.max_angular_speed
+        self._command = np.clip(twist, [-lin, -lin, -lin, -ang], [lin, lin, lin, ang])
+
+    @property
+    def command(self):
+        """The command in force after clamping."""
+        return self._command.copy()
+
+    def _limit_to_workspace(self, pos, linear):
+        """Brake the linear velocity towards a wall: at most distance / WALL_BRAKE_TIME.
+
+        The camera approaches each wall exponentially, so the arm (which lags its reference by
+        a fraction of a millimetre at speed) never overshoots it.
+        """
+        upper = (self._ws_max - pos) / WALL_BRAKE_TIME
+        lower = (self._ws_min - pos) / WALL_BRAKE_TIME
+        return np.minimum(np.maximum(linear, np.minimum(lower, 0.0)), np.maximum(upper, 0.0))
+
+    def _workspace_fraction(self, pos, nxt):
+        """Largest fraction of the step pos -> nxt that stays inside the box (1 if it does).
+
+        Catches what the velocity cut cannot: motion the DLS solve adds when joints sit at
+        their limits or the commanded twist is not fully realisable.
+        """
+        move = nxt - pos
+        with np.errstate(divide='ignore', invalid='ignore'):
+            room = np.where(move > 0, (self._ws_max - pos) / move,
+                            np.where(move < 0, (self._ws_min - pos) / move, np.inf))
+        return float(np.clip(np.min(room), 0.0, 1.0))
+
+    def step(self, n=1):
+        """Advance the physics ``n`` steps, tracking the current command."""
+        dt = self.timestep
+        for _ in range(n):
+            q = self._q_ref
+            pos = self.kin.site_frame(q)[0]
+            linear = self._limit_to_workspace(pos, self._command[:3])
+            qdot = self.kin.joint_velocity(q, linear, self._command[3], dt)
+            qdot *= self._workspace_fraction(pos, self.kin.site_frame(q + qdot * dt)[0])
+            self._q_ref = np.clip(q + qdot * dt, self.kin.limits.lower, self.kin.limits.upper)
+            self.data.ctrl[self._pos_act] = self._q_ref
+            self.data.ctrl[self._vel_act] = qdot
+            mujoco.mj_step(self.model, self.data)
+
+    def advance(self, duration):
+        """Advance the physics by ``duration`` seconds (rounded to whole steps)."""
+        self.step(max(1, int(round(duration / self.timestep))))
+
+    # -- rendering -----------------------------------------------------------------------
+    def render(self, out=None):
+        """Render the eye-in-hand camera: (height, width, 3) uint8 RGB."""
+        if self._renderer is None:
+            raise RuntimeError('this MH5Sim was created with render=False')
+        self._renderer.update_scene(self.data, camera=CAMERA_NAME)
+        return self._renderer.render(out=out)
+
+    def _read_appearance(self):
+        m = self.model
+        return _Appearance(m.light_pos.copy(), m.light_dir.copy(), m.light_diffuse.copy(),
+                           m.mat_rgba.copy(), m.vis.headlight.ambient.copy())
+
+    def reset_appearance(self):
+        """Undo :meth:`randomize_appearance`."""
+        m, a = self.model, self._appearance
+        m.light_pos[:] = a.light_pos
+        m.light_dir[:] = a.light_dir
+        m.light_diffuse[:] = a.light_diffuse
+        m.mat_rgba[:] = a.mat_rgba
+        m.vis.headlight.ambient[:] = a.headlight_ambient
+
+    def randomize_appearance(self, rng):
+        """Domain randomisation: light direction/intensity and small colour changes."""
+        self.reset_appearance()
+        m, a = self.model, self._appearance
+        key = m.light('key').id
+        m.light_pos[key] = a.light_pos[key] + rng.uniform(-0.25, 0.25, 3)
+        direction = a.light_dir[key] + rng.uniform(-0.25, 0.25, 3)
+        m.light_dir[key] = direction / np.linalg.norm(direction)
+        m.light_diffuse[:] = a.light_diffuse * rng.uniform(0.7, 1.3)
+        m.vis.headlight.ambient[:] = a.headlight_ambient * rng.uniform(0.7, 1.3)
+        for name in ('platform', 'metal'):
+            mid = m.material(name).id
+            m.mat_rgba[mid, :3] = np.clip(a.mat_rgba[mid, :3] + rng.uniform(-0.04, 0.04, 3), 0, 1)
+
+    def close(self):
+        """Release the renderer (and its GL context)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,214 @@
+"""The ``mh5_sim`` node: the MuJoCo MH5 and its eye-in-hand camera on ROS 2 topics.
+
+A thin wrapper around :class:`cnn_ibvs_ros.sim.MH5Sim`.  One wall-clock timer at
+``camera_rate`` advances the physics by one camera period, publishes ``/clock`` (so every
+other node can run with ``use_sim_time``), the camera image and info, ``joint_states`` and the
+ground-truth camera pose.  The node itself runs on wall time; it owns the simulated clock.
+"""
+import math
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
+from rosgraph_msgs.msg import Clock
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_srvs.srv import Trigger
+
+from cnn_ibvs_ros.image_conversion import rgb_to_image_msg
+from cnn_ibvs_ros.msg_conversions import (pose4_to_pose_stamped, pose_stamped_to_pose4,
+                                          twist_stamped_to_twist4)
+from cnn_ibvs_ros.sim import MH5Sim, SimConfig
+
+CAMERA_FRAME = 'camera_optical_frame'
+WARN_PERIOD = 5.0  # s, throttle of repeated warnings
+
+
+def _stamp(seconds):
+    sec, nanosec = divmod(int(round(seconds * 1e9)), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def camera_info_msg(intrinsics, stamp, frame_id):
+    """CameraInfo for an ideal pinhole camera (no distortion) with the given intrinsics."""
+    fx, fy, cx, cy = (intrinsics[k] for k in ('fx', 'fy', 'cx', 'cy'))
+    msg = CameraInfo()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.width, msg.height = intrinsics['width'], intrinsics['height']
+    msg.distortion_model = 'plumb_bob'
+    msg.d = [0.0] * 5
+    msg.k = [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0]
+    msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    msg.p = [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+    return msg
+
+
+# name -> (default, description); simulator settings, read at start-up only.
+SIM_PARAMETERS = {
+    'width': (480, 'image width (px)'),
+    'height': (360, 'image height (px)'),
+    'fovy_deg': (45.0, 'vertical field of view (deg); horizontal follows from the aspect'),
+    'block_xy_yaw': ([0.40, 0.0, 0.0], 'block centre x, y (m) and yaw (rad) in base_link'),
+    'home_joints_deg': ([0.0, 5.0, -24.0, 0.0, -61.0, 0.0], 'home joint positions (deg)'),
+    'workspace_min': ([0.32, -0.09, 0.28], 'camera workspace box, lower corner (m, base_link)'),
+    'workspace_max': ([0.48, 0.09, 0.50], 'camera workspace box, upper corner (m, base_link)'),
+    'max_linear_speed': (0.25, 'commands are clamped to this speed per axis (m/s)'),
+    'max_angular_speed': (1.5, 'commands are clamped to this yaw rate (rad/s)'),
+    'seed': (0, 'seed of ~/teleport_random'),
+}
+# name -> (default, description); may be changed at run time.
+RUN_PARAMETERS = {
+    'camera_rate': (30.0, 'camera frames and physics chunks per second of wall time (Hz)'),
+    'command_timeout': (0.1, 'a command older than this (s, sim time) halts the arm'),
+    'base_frame': ('base_link', 'frame of cmd_twist, the ground truth and ~/teleport'),
+    'random_rz_deg': (30.0, 'largest |Rz| (deg) chosen by ~/teleport_random'),
+}
+
+
+class MH5SimNode(Node):
+    """ROS 2 node wrapping :class:`MH5Sim`."""
+
+    def __init__(self, **kwargs):
+        super().__init__('mh5_sim', **kwargs)
+        for name, (default, text) in SIM_PARAMETERS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(
+                description=text + ' (read at start-up)', read_only=True))
+        for name, (default, text) in RUN_PARAMETERS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(description=text))
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        config = SimConfig.from_dict(
+            {name: self.get_parameter(name).value for name in SIM_PARAMETERS})
+        self.sim = MH5Sim(config)
+        self._rng = np.random.default_rng(config.seed)
+        self._last_command_time = None
+        self._warned_uncontrolled = False
+
+        self._image_pub = self.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
+        self._info_pub = self.create_publisher(CameraInfo, 'camera/camera_info',
+                                               qos_profile_sensor_data)
+        self._joint_pub = self.create_publisher(JointState, 'joint_states', 10)
+        self._truth_pub = self.create_publisher(PoseStamped, 'ground_truth/camera_pose', 10)
+        self._clock_pub = self.create_publisher(Clock, '/clock', 10)
+        self.create_subscription(TwistStamped, 'cmd_twist', self._on_command, 10)
+        self.create_subscription(PoseStamped, '~/teleport', self._on_teleport, 10)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.create_service(Trigger, '~/teleport_random', self._on_teleport_random)
+        self._timer = self.create_timer(1.0 / self._param('camera_rate'), self._tick)
+        self.get_logger().info(
+            f'MH5 simulator up: {config.width}x{config.height} camera at '
+            f'{self._param("camera_rate"):g} Hz, camera at {np.round(self.sim.camera_pose(), 4).tolist()}')
+
+    def _param(self, name):
+        return self.get_parameter(name).value
+
+    def _on_set_parameters(self, params):
+        for p in params:
+            if p.name in ('camera_rate', 'command_timeout', 'random_rz_deg'):
+                if p.type_ not in (Parameter.Type.DOUBLE, Parameter.Type.INTEGER) \
+                        or not math.isfinite(p.value) or p.value <= 0:
+                    return SetParametersResult(successful=False,
+                                               reason=f'{p.name} must be a positive number')
+            if p.name == 'camera_rate' and p.value > 1000:
+                return SetParametersResult(successful=False, reason='camera_rate must be <= 1000 Hz')
+            if p.name == 'base_frame' and not str(p.value):
+                return SetParametersResult(successful=False, reason='base_frame must not be empty')
+        for p in params:
+            if p.name == 'camera_rate' and hasattr(self, '_timer'):
+                self._timer.timer_period_ns = int(1e9 / p.value)
+        return SetParametersResult(successful=True)
+
+    # -- inputs --------------------------------------------------------------------------
+    def _on_command(self, msg):
+        frame = msg.header.frame_id
+        if frame not in ('', self._param('base_frame')):
+            self.get_logger().warn(
+                f"cmd_twist rejected: frame_id '{frame}', expected '{self._param('base_frame')}'",
+                throttle_duration_sec=WARN_PERIOD)
+            return
+        twist = twist_stamped_to_twist4(msg)
+        extra = (msg.twist.angular.x, msg.twist.angular.y)
+        if not (np.all(np.isfinite(twist)) and np.all(np.isfinite(extra))):
+            self.get_logger().warn('cmd_twist rejected: NaN or infinite component',
+                                   throttle_duration_sec=WARN_PERIOD)
+            return
+        if any(extra) and not self._warned_uncontrolled:
+            self._warned_uncontrolled = True
+            self.get_logger().warn('cmd_twist: only linear x/y/z and angular z are controllable; '
+                                   'angular x/y are ignored (the camera is held looking down)')
+        self.sim.set_command(twist)
+        self._last_command_time = self.sim.time
+
+    def _on_teleport(self, msg):
+        if msg.header.frame_id not in ('', self._param('base_frame')):
+            self.get_logger().warn(f"~/teleport rejected: frame_id '{msg.header.frame_id}'")
+            return
+        self._place(pose_stamped_to_pose4(msg))
+
+    def _place(self, pose):
+        try:
+            self.sim.place(pose)
+        except ValueError as exc:
+            self.get_logger().warn(f'teleport refused: {exc}')
+            return False, str(exc)
+        self._last_command_time = None
+        self._publish_state()
+        return True, f'camera at {np.round(pose, 4).tolist()}'
+
+    def _on_reset(self, request, response):
+        self.sim.reset()
+        self._last_command_time = None
+        self._publish_state()
+        response.success = True
+        response.message = f'home: camera at {np.round(self.sim.camera_pose(), 4).tolist()}'
+        return response
+
+    def _on_teleport_random(self, request, response):
+        pose = self.sim.random_pose(math.radians(self._param('random_rz_deg')))
+        response.success, response.message = self._place(pose)
+        return response
+
+    # -- the loop ------------------------------------------------------------------------
+    def _tick(self):
+        timeout = self._param('command_timeout')
+        if self._last_command_time is not None and self.sim.time - self._last_command_time > timeout:
+            self.sim.set_command(np.zeros(4))
+            self._last_command_time = None
+        self.sim.advance(1.0 / self._param('camera_rate'))
+        self._publish_state()
+
+    def _publish_state(self):
+        stamp = _stamp(self.sim.time)
+        self._clock_pub.publish(Clock(clock=stamp))
+        self._image_pub.publish(rgb_to_image_msg(self.sim.render(), stamp, CAMERA_FRAME))
+        self._info_pub.publish(camera_info_msg(self.sim.intrinsics(), stamp, CAMERA_FRAME))
+        joints = JointState(name=list(self.sim.joint_names),
+                            position=self.sim.joint_positions().tolist(),
+                            velocity=self.sim.joint_velocities().tolist())
+        joints.header.stamp = stamp
+        self._joint_pub.publish(joints)
+        self._truth_pub.publish(
+            pose4_to_pose_stamped(self.sim.camera_pose(), stamp, self._param('base_frame')))
+
+    def destroy_node(self):
+        """Release the renderer with the node."""
+        self.sim.close()
+        return super().destroy_node()
+
+
+def main(args=None):
+    """Run the ``mh5_sim`` node."""
+    rclpy.init(args=args)
+    node = MH5SimNode()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()

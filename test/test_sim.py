@@ -1,0 +1,161 @@
+"""Simulator core: kinematics against the facts file, Cartesian control, limits, rendering."""
+import math
+
+import numpy as np
+import pytest
+
+from cnn_ibvs_ros.kinematics import CameraKinematics, tilt_of
+from cnn_ibvs_ros.sim import MH5Sim, SimConfig
+
+
+@pytest.fixture(scope='module')
+def sim():
+    s = MH5Sim(SimConfig(width=160, height=120))
+    yield s
+    s.close()
+
+
+@pytest.fixture(autouse=True)
+def _home(sim):
+    sim.reset()
+
+
+def _flange(sim, q):
+    kin = sim.kin
+    kin.site_frame(q)
+    return kin.data.site('flange').xpos.copy(), kin.data.site('flange').xmat.reshape(3, 3).copy()
+
+
+def test_forward_kinematics_matches_the_facts_file(sim):
+    pos, rot = _flange(sim, np.zeros(6))
+    np.testing.assert_allclose(pos, [0.473, 0.0, 0.680], atol=1e-9)
+    np.testing.assert_allclose(rot[:, 0], [1, 0, 0], atol=1e-9)        # facing +x
+    pos, rot = _flange(sim, np.radians([0, 5, -24, 0, -61, 0]))
+    np.testing.assert_allclose(pos, [0.401, 0.0, 0.446], atol=1e-3)
+    np.testing.assert_allclose(rot[:, 0], [0, 0, -1], atol=1e-9)       # facing down
+
+
+def test_home_pose_looks_down_at_the_block_from_about_0_3_m(sim):
+    pose = sim.camera_pose()
+    assert sim.camera_tilt() < 1e-6
+    assert 0.30 < pose[2] - sim.block_top_z < 0.35
+    np.testing.assert_allclose(pose[[0, 1, 3]], [0.401, 0.0, 0.0], atol=2e-3)
+
+
+def test_joint_limits_and_speeds_are_those_of_the_mh5(sim):
+    m = sim.model
+    ranges = np.degrees([m.joint(f'joint_{i}').range for i in range(1, 7)])
+    np.testing.assert_allclose(ranges, [[-170, 170], [-65, 150], [-70, 190], [-190, 190],
+                                        [-135, 135], [-360, 360]], atol=0.01)
+    np.testing.assert_allclose(np.degrees(sim.kin.limits.velocity), [376, 350, 400, 450, 450, 720], atol=0.1)
+
+
+def test_pure_vx_moves_along_x_without_drift_or_tilt(sim):
+    start = sim.camera_pose()
+    sim.set_command([0.05, 0.0, 0.0, 0.0])
+    sim.advance(0.4)
+    sim.set_command(np.zeros(4))
+    sim.advance(0.2)
+    moved = sim.camera_pose() - start
+    assert moved[0] == pytest.approx(0.02, rel=0.03)
+    assert np.abs(moved[1:3]).max() < 2e-4
+    assert abs(moved[3]) < 1e-3
+    assert sim.camera_tilt() < math.radians(0.05)
+
+
+def test_yaw_command_turns_about_base_z_only(sim):
+    start = sim.camera_pose()
+    sim.set_command([0.0, 0.0, 0.0, 0.5])
+    sim.advance(0.4)
+    sim.set_command(np.zeros(4))
+    sim.advance(0.2)
+    moved = sim.camera_pose() - start
+    assert moved[3] == pytest.approx(0.2, rel=0.03)
+    assert np.abs(moved[:3]).max() < 5e-4
+
+
+def test_arm_holds_still_under_gravity(sim):
+    start = sim.camera_pose()
+    sim.advance(1.0)
+    np.testing.assert_allclose(sim.camera_pose(), start, atol=1e-5)
+
+
+@pytest.mark.parametrize('command', [
+    [0.25, 0.25, 0.25, 1.5], [-0.25, -0.25, -0.25, -1.5], [0.25, -0.25, -0.25, 1.5],
+    [1e3, -1e3, 1e3, -1e3]])
+def test_workspace_box_and_joint_limits_hold_under_adversarial_commands(sim, command):
+    lo, hi = sim.workspace
+    kin = sim.kin
+    sim.set_command(command)
+    for _ in range(150):          # 3 s at full speed: every wall is hit
+        sim.step(10)
+        pose = sim.camera_pose()
+        assert np.all(pose[:3] >= lo - 2e-4) and np.all(pose[:3] <= hi + 2e-4), pose
+        q, qd = sim.joint_positions(), sim.joint_velocities()
+        assert np.all(q >= kin.limits.lower - 1e-3) and np.all(q <= kin.limits.upper + 1e-3)
+        assert np.all(np.abs(qd) <= kin.limits.velocity * 1.05)
+        assert sim.camera_tilt() < math.radians(0.5)
+
+
+def test_commands_are_clamped_and_bad_ones_refused(sim):
+    sim.set_command([9.0, -9.0, 0.0, 99.0])
+    np.testing.assert_allclose(sim.command, [0.25, -0.25, 0.0, 1.5])
+    for bad in ([np.nan, 0, 0, 0], [0, np.inf, 0, 0], [0, 0, 0]):
+        with pytest.raises(ValueError):
+            sim.set_command(bad)
+    np.testing.assert_allclose(sim.command, [0.25, -0.25, 0.0, 1.5])
+
+
+def test_place_reaches_poses_across_the_workspace(sim):
+    for _ in range(10):
+        pose = sim.random_pose(math.radians(35))
+        sim.place(pose)
+        np.testing.assert_allclose(sim.camera_pose(), pose, atol=1e-4)
+        assert sim.camera_tilt() < 1e-4
+    with pytest.raises(ValueError, match='outside the workspace'):
+        sim.place([0.40, 0.0, 0.90, 0.0])
+    with pytest.raises(ValueError):
+        sim.place([0.40, 0.0, np.nan, 0.0])
+
+
+def test_render_and_determinism():
+    images = []
+    for _ in range(2):
+        s = MH5Sim(SimConfig(width=160, height=120, seed=5))
+        s.place(s.random_pose())
+        s.set_command([0.02, -0.01, 0.01, 0.1])
+        s.advance(0.2)
+        images.append((s.render().copy(), s.camera_pose()))
+        s.close()
+    (a, pa), (b, pb) = images
+    assert a.shape == (120, 160, 3) and a.dtype == np.uint8
+    assert a.std() > 2.0                       # the block and its shading are visible
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(pa, pb)
+
+
+def test_intrinsics_match_the_field_of_view(sim):
+    k = sim.intrinsics()
+    assert k['fy'] == pytest.approx(60.0 / math.tan(math.radians(22.5)))
+    assert (k['width'], k['height']) == (160, 120)
+
+
+def test_appearance_randomisation_changes_the_image_and_resets(sim):
+    plain = sim.render().copy()
+    sim.randomize_appearance(np.random.default_rng(1))
+    assert np.abs(sim.render().astype(int) - plain).mean() > 0.5
+    sim.reset_appearance()
+    np.testing.assert_array_equal(sim.render(), plain)
+
+
+def test_ik_refuses_unreachable_poses(sim):
+    kin = CameraKinematics(sim.model)
+    with pytest.raises(ValueError, match='not reachable'):
+        kin.solve_ik([1.5, 0.0, 0.3, 0.0], sim.home_q)
+    q = kin.solve_ik([0.42, 0.03, 0.33, 0.4], sim.home_q)
+    assert tilt_of(kin.site_frame(q)[1]) < 1e-6
+
+
+def test_config_rejects_unknown_keys():
+    with pytest.raises(ValueError, match='unknown simulator setting'):
+        SimConfig.from_dict({'widht': 3})
