@@ -175,6 +175,8 @@ class MH5SimNode(Node):
 
     # -- the loop ------------------------------------------------------------------------
     def _tick(self):
+        if not self.context.ok():      # shutting down (Ctrl-C): publishing would raise
+            return
         timeout = self._param('command_timeout')
         if self._last_command_time is not None and self.sim.time - self._last_command_time > timeout:
             self.sim.set_command(np.zeros(4))
