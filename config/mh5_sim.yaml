@@ -1,5 +1,5 @@
 # Parameters of the mh5_sim node (ros2 run cnn_ibvs_ros mh5_sim --ros-args --params-file config/mh5_sim.yaml).
-mh5_sim:
+/**/mh5_sim:  # any namespace
   ros__parameters:
     camera_rate: 30.0          # Hz of wall time: one camera frame and one physics chunk per tick
     command_timeout: 0.1       # s (sim time) without a fresh cmd_twist -> the arm halts (as MoveIt Servo)

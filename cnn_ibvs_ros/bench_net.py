@@ -1,0 +1,127 @@
+"""``cnn_ibvs bench-net``: inference latency and training throughput of the network presets.
+
+For each preset (untrained weights: timing does not depend on them) it measures, after a
+warm-up, per-image latency at batch 1 of
+
+- ``net``: the network alone on a preprocessed tensor, and
+- ``predict``: ``PoseEstimator.predict_one`` on a 480x360 uint8 camera image (resize,
+  normalise, network, denormalise: what the pose estimator node pays per frame),
+
+as p50 / p99 over ``--runs`` runs, and the training throughput (images/s) of the preset's
+recipe (``training.train_step``: preprocess, forward, backward, optimizer step).
+"""
+import json
+import sys
+import time
+
+import numpy as np
+import torch
+
+from cnn_ibvs_ros.checkpoint import PoseEstimator, resolve_device
+from cnn_ibvs_ros.network import PRESETS, TwoStreamNet, build_network, preprocess
+from cnn_ibvs_ros.normalization import PoseNormalizer
+from cnn_ibvs_ros.training import RECIPES, make_optimizer, train_step
+
+# Timing does not depend on the normalisation ranges; any valid ones will do.
+BENCH_RANGES = {'x': (0.35, 0.45), 'y': (-0.05, 0.05), 'z': (0.29, 0.48), 'rz': (-0.6, 0.6)}
+CAMERA_SHAPE = (360, 480, 3)
+
+
+def _timed(fn, runs, warmup):
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(runs):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    times = np.array(times) * 1e3
+    return {'p50_ms': float(np.percentile(times, 50)), 'p99_ms': float(np.percentile(times, 99)),
+            'mean_ms': float(times.mean())}
+
+
+def bench_preset(preset, device, runs=100, warmup=10, train_iters=5, seed=0):
+    """Latency and throughput figures of one preset (see the module docstring)."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    network = build_network(preset)
+    model = TwoStreamNet(network, PoseNormalizer(BENCH_RANGES)).to(device)
+    estimator = PoseEstimator(model, {})
+    camera_image = rng.integers(0, 256, CAMERA_SHAPE, dtype=np.uint8)
+    tensor = preprocess(camera_image, network.input_size, device)
+
+    def net_only():
+        with torch.inference_mode():
+            network(tensor)
+        if device.type == 'cuda':
+            torch.cuda.synchronize()
+
+    result = {'preset': preset, 'input_size': list(network.input_size),
+              'parameters': sum(p.numel() for p in network.parameters()),
+              'net': _timed(net_only, runs, warmup),
+              'predict': _timed(lambda: estimator.predict_one(camera_image), runs, warmup)}
+
+    recipe = RECIPES[preset]
+    batch = recipe['batch_size']
+    width, height = network.input_size
+    images = rng.integers(0, 256, (batch, height, width, 3), dtype=np.uint8)
+    targets = torch.zeros(batch, 4)
+    optimizer, scheduler = make_optimizer(network.parameters(), recipe, train_iters + 1)
+    model.train()
+    train_step(network, images, targets, optimizer, scheduler)   # warm-up
+    start = time.perf_counter()
+    for _ in range(train_iters):
+        train_step(network, images, targets, optimizer, scheduler)
+    seconds = time.perf_counter() - start
+    result['train'] = {'images_per_s': batch * train_iters / seconds, 'batch_size': batch}
+    return result
+
+
+def format_table(results, threads):
+    """Side-by-side text table of :func:`bench_preset` results."""
+    rows = [('input (W x H)', lambda r: '{}x{}'.format(*r['input_size'])),
+            ('parameters (M)', lambda r: f'{r["parameters"] / 1e6:.2f}'),
+            ('net p50 / p99 (ms)', lambda r: f'{r["net"]["p50_ms"]:.2f} / {r["net"]["p99_ms"]:.2f}'),
+            ('predict_one p50 / p99 (ms)',
+             lambda r: f'{r["predict"]["p50_ms"]:.2f} / {r["predict"]["p99_ms"]:.2f}'),
+            ('train (images/s)', lambda r: f'{r["train"]["images_per_s"]:.1f} '
+                                           f'(batch {r["train"]["batch_size"]})')]
+    width = 28
+    lines = [f'batch-1 latency and training throughput, {threads} torch thread(s)',
+             f'{"":<{width}}' + ''.join(f'{r["preset"]:>22}' for r in results)]
+    for label, cell in rows:
+        lines.append(f'{label:<{width}}' + ''.join(f'{cell(r):>22}' for r in results))
+    if len(results) == 2:
+        ratio = results[1]['net']['p50_ms'] / results[0]['net']['p50_ms']
+        lines.append(f'{results[0]["preset"]} net latency = 1/{ratio:.1f} of {results[1]["preset"]}')
+    return '\n'.join(lines)
+
+
+def add_arguments(parser):
+    parser.add_argument('--presets', nargs='+', choices=sorted(PRESETS), default=['default', 'paper'],
+                        help='presets to compare (default: default paper)')
+    parser.add_argument('--runs', type=int, default=100, help='timed runs (default: %(default)s)')
+    parser.add_argument('--warmup', type=int, default=10, help='untimed runs first (default: %(default)s)')
+    parser.add_argument('--train-iters', type=int, default=5,
+                        help='timed training steps per preset (default: %(default)s)')
+    parser.add_argument('--device', default='cpu', help='cpu, cuda or auto (default: cpu)')
+    parser.add_argument('--threads', type=int, help='torch.set_num_threads (default: torch\'s)')
+    parser.add_argument('--json', action='store_true', help='print the figures as JSON')
+
+
+def run(args):
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    try:
+        device = resolve_device(args.device)
+    except ValueError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 1
+    results = [bench_preset(p, device, args.runs, args.warmup, args.train_iters)
+               for p in args.presets]
+    threads = torch.get_num_threads()
+    if args.json:
+        print(json.dumps({'device': str(device), 'threads': threads, 'results': results}, indent=2))
+    else:
+        print(format_table(results, threads))
+    return 0

@@ -1,0 +1,241 @@
+"""``cnn_ibvs demo``: the closed loop of the paper's Fig. 3 over DDS, trial after trial.
+
+Starts ``mh5_sim``, ``pose_estimator`` and ``servo_controller`` as separate processes
+(:mod:`cnn_ibvs_ros.processes`), then drives them from this process exactly as a task
+stack would: teleport the arm to a goal pose, take the goal image with
+``/pose_estimator/capture_goal``, teleport to a start pose, enable the controller with
+``/servo_controller/enable``, wait for ``servo/converged``, and compare the final pose with
+the simulator's ground truth.  Prints a table per trial, writes error-curve plots, optionally
+records a bag; exit status 1 if any trial fails to converge.
+"""
+import math
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Bool
+from std_srvs.srv import SetBool, Trigger
+
+from cnn_ibvs_ros.bag_plot import ServoSeries, plot_servo_run
+from cnn_ibvs_ros.msg_conversions import (pose4_to_pose_stamped, pose_stamped_to_pose4,
+                                          twist_stamped_to_twist4)
+from cnn_ibvs_ros.pose import pose_error
+from cnn_ibvs_ros.processes import NodeGroup
+from cnn_ibvs_ros.sim import MH5Sim, SimConfig
+from cnn_ibvs_ros.trials import TrialResult, draw_trials, format_table, results_json
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TELEPORT_TOLERANCE = 2e-4   # m / rad: the arm has arrived at a teleport target
+
+
+def _stamp_s(header):
+    return header.stamp.sec + header.stamp.nanosec * 1e-9
+
+
+class DemoDriver(Node):
+    """Drives the three nodes through trials; keeps the latest of every topic it needs."""
+
+    def __init__(self, **kwargs):
+        super().__init__('cnn_ibvs_demo', **kwargs)
+        self.truth = None                 # (stamp_s, pose4) of the last ground truth
+        self.truth_count = 0
+        self.goal_estimates = 0
+        self.converged_msgs = []          # (wall time, bool)
+        self.errors, self.commands, self.truths = [], [], []
+        self.create_subscription(PoseStamped, 'ground_truth/camera_pose', self._on_truth, 10)
+        self.create_subscription(TwistStamped, 'servo/error', self._on_error, 10)
+        self.create_subscription(TwistStamped, 'cmd_twist', self._on_cmd, 10)
+        self.create_subscription(Bool, 'servo/converged', self._on_converged, LATCHED)
+        self.create_subscription(PoseStamped, 'pose_estimate/goal', self._on_goal, LATCHED)
+        self.teleport_pub = self.create_publisher(PoseStamped, 'mh5_sim/teleport', 10)
+        self.capture = self.create_client(Trigger, 'pose_estimator/capture_goal')
+        self.enable = self.create_client(SetBool, 'servo_controller/enable')
+        self.executor_ = SingleThreadedExecutor(context=self.context)
+        self.executor_.add_node(self)
+
+    # -- topic callbacks -----------------------------------------------------------------
+    def _on_truth(self, msg):
+        self.truth = (_stamp_s(msg.header), pose_stamped_to_pose4(msg))
+        self.truth_count += 1
+        self.truths.append(self.truth)
+
+    def _on_error(self, msg):
+        self.errors.append((_stamp_s(msg.header), twist_stamped_to_twist4(msg)))
+
+    def _on_cmd(self, msg):
+        self.commands.append((_stamp_s(msg.header), twist_stamped_to_twist4(msg)))
+
+    def _on_converged(self, msg):
+        self.converged_msgs.append((time.monotonic(), msg.data))
+
+    def _on_goal(self, msg):
+        self.goal_estimates += 1
+
+    # -- helpers -------------------------------------------------------------------------
+    def spin_until(self, condition, timeout, what, check=None):
+        """Spin until ``condition()``; TimeoutError naming ``what`` otherwise."""
+        deadline = time.monotonic() + timeout
+        while not condition():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f'timed out after {timeout:.0f} s waiting for {what}')
+            if check:
+                check()
+            self.executor_.spin_once(timeout_sec=0.01)
+
+    def call(self, client, request, timeout=10.0):
+        """Call a service and return its response (TimeoutError if none comes)."""
+        self.spin_until(client.service_is_ready, timeout, f'service {client.srv_name}')
+        future = client.call_async(request)
+        self.spin_until(future.done, timeout, f'a reply from {client.srv_name}')
+        return future.result()
+
+    def wait_frames(self, count, timeout=5.0):
+        """Wait until ``count`` more ground-truth messages (camera frames) arrived."""
+        target = self.truth_count + count
+        self.spin_until(lambda: self.truth_count >= target, timeout, f'{count} camera frames')
+
+    def teleport(self, pose, timeout=5.0):
+        """Jump the arm to ``pose`` and wait until fresh frames show it there."""
+        self.teleport_pub.publish(pose4_to_pose_stamped(pose))
+        self.spin_until(lambda: self.truth is not None and
+                        np.abs(pose_error(self.truth[1], pose)).max() < TELEPORT_TOLERANCE,
+                        timeout, f'the arm at {np.round(pose, 4).tolist()}')
+        self.wait_frames(2)
+
+    def set_enabled(self, on):
+        """Enable or disable the controller; RuntimeError if it refuses."""
+        response = self.call(self.enable, SetBool.Request(data=on))
+        if not response.success:
+            raise RuntimeError(f'servo_controller refused enable={on}: {response.message}')
+
+    def capture_goal(self, timeout=20.0):
+        """Take the latest frame as the goal and wait for its estimate."""
+        before = self.goal_estimates
+        deadline = time.monotonic() + timeout
+        while True:
+            response = self.call(self.capture, Trigger.Request())
+            if response.success:
+                break
+            if time.monotonic() > deadline:
+                raise RuntimeError(f'capture_goal failed: {response.message}')
+            self.wait_frames(1)           # e.g. the estimator has not seen a frame yet
+        self.spin_until(lambda: self.goal_estimates > before, timeout, 'pose_estimate/goal')
+
+    # -- a trial -------------------------------------------------------------------------
+    def run_trial(self, trial, timeout, check=None):
+        """Goal image at ``trial.goal``, start at ``trial.start``, servo; a TrialResult."""
+        self.set_enabled(False)
+        self.teleport(trial.goal)
+        goal_truth = self.truth[1].copy()
+        self.capture_goal()
+        self.teleport(trial.start)
+        self.errors.clear()
+        self.commands.clear()
+        self.truths.clear()
+        enabled_at = time.monotonic()
+        t_enable = self.truth[0]
+        self.set_enabled(True)
+
+        def converged():
+            return any(t >= enabled_at and ok for t, ok in self.converged_msgs) and self.errors
+        reason = ''
+        try:
+            self.spin_until(converged, timeout, 'servo/converged', check)
+        except TimeoutError as exc:
+            reason = str(exc)
+        steps = len(self.errors)
+        t_end = self.truth[0]
+        final_est = self.errors[-1][1] if self.errors else np.full(4, np.nan)
+        final_true = pose_error(self.truth[1], goal_truth)
+        series = self._series(goal_truth, t_enable, trial.index)
+        self.set_enabled(False)
+        self.converged_msgs.clear()
+        return TrialResult(trial.index, not reason, steps, t_end - t_enable, final_est.tolist(),
+                           final_true.tolist(), list(goal_truth), list(trial.start), reason,
+                           series)
+
+    def _series(self, goal_truth, t0, index):
+        def split(rows):
+            if not rows:
+                return np.zeros(0), np.zeros((0, 4))
+            t, v = zip(*rows)
+            return np.array(t) - t0, np.array(v)
+        error_t, error = split(self.errors)
+        cmd_t, cmd = split(self.commands)
+        gt_t, gt = split(self.truths)
+        gt_error = pose_error(gt, goal_truth) if len(gt) else gt
+        return {'error_t': error_t, 'error': error, 'cmd_t': cmd_t, 'cmd': cmd,
+                'gt_t': gt_t, 'gt_error': gt_error, 'title': f'trial {index}'}
+
+
+def add_arguments(parser):
+    """Options of ``cnn_ibvs demo``."""
+    parser.add_argument('--trials', type=int, default=5, help='number of random starts (default 5)')
+    parser.add_argument('--seed', type=int, default=0, help='seed of the goals and starts (default 0)')
+    parser.add_argument('--model', default='', help="checkpoint for the estimator ('' = shipped model)")
+    parser.add_argument('--timeout', type=float, default=20.0,
+                        help='seconds (wall) a trial may take to converge (default 20)')
+    parser.add_argument('--out', type=Path, default=None,
+                        help='folder for plots, the JSON report and the bag (default runs/demo-<time>)')
+    parser.add_argument('--bag', action='store_true', help='record the run as a rosbag2 (MCAP) bag in --out')
+    parser.add_argument('--no-plots', action='store_true', help='do not write per-trial plots')
+    parser.add_argument('--json', action='store_true', help='print the results as JSON instead of the table')
+
+
+def _block_scene():
+    sim = MH5Sim(SimConfig(), render=False)
+    return sim.block_xy_yaw[:2], sim.block_top_z
+
+
+def run(args):
+    """Run the demo; exit status 0 when every trial converged."""
+    if args.trials < 1:
+        print('cnn_ibvs demo: --trials must be >= 1', file=sys.stderr)
+        return 2
+    out = args.out or Path('runs') / datetime.now().strftime('demo-%Y%m%d-%H%M%S')
+    out.mkdir(parents=True, exist_ok=True)
+    block_xy, top_z = _block_scene()
+    trials = draw_trials(args.trials, args.seed, block_xy, top_z)
+    params = {'pose_estimator': {'use_sim_time': True, 'model_path': args.model},
+              'servo_controller': {'use_sim_time': True}}
+    log = (lambda *a: None) if args.json else (lambda *a: print(*a, flush=True))
+    log(f'cnn_ibvs demo: {args.trials} trial(s), seed {args.seed}; node logs and plots in {out}/')
+    results = []
+    with NodeGroup(params, log_dir=out / 'logs') as nodes:
+        rclpy.init()
+        driver = DemoDriver()
+        recorder = None
+        try:
+            if args.bag:
+                from cnn_ibvs_ros.bag_record import BagRecorder
+                recorder = BagRecorder(driver, out / 'bag')
+                recorder.start()
+            driver.spin_until(lambda: driver.truth is not None, 60, 'the simulator', nodes.check_alive)
+            for trial in trials:
+                result = driver.run_trial(trial, args.timeout, nodes.check_alive)
+                results.append(result)
+                log(f'  trial {trial.index}: {"converged" if result.converged else "FAILED"} in '
+                    f'{result.steps} steps, {result.seconds:.2f} s; final TRUE error '
+                    + ', '.join(f'{v:+.2f}' for v in np.asarray(result.final_true_error)
+                                * [1e3, 1e3, 1e3, 180 / math.pi]) + ' (mm, mm, mm, deg)')
+                if not args.no_plots and len(result.steps_series['error']):
+                    plot_servo_run(ServoSeries(**result.steps_series), out / f'trial_{trial.index:03d}.png')
+        finally:
+            if recorder:
+                recorder.stop()
+            driver.destroy_node()
+            rclpy.try_shutdown()
+    report = results_json(results)
+    (out / 'results.json').write_text(report)
+    print(report if args.json else format_table(results))
+    if not args.json:
+        print(f'plots and results.json in {out}/' + (f', bag in {out / "bag"}/' if args.bag else ''))
+    return 0 if results and all(r.converged for r in results) else 1

@@ -1,0 +1,184 @@
+"""``cnn_ibvs evaluate``: per-DOF error of a checkpoint on fresh or stored images.
+
+By default it renders a fresh held-out set with the sampling code of ``cnn_ibvs collect``
+(same ranges, scene and image size as the model's training set, a different seed), or it
+reads a dataset directory with ``--dataset``.  It prints MAE, median and 95th percentile of
+the absolute error per DOF in mm / deg beside the paper's MAE, saves a predicted-vs-true plot
+and, with ``--json``, prints the figures as JSON instead of the table.
+"""
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from cnn_ibvs_ros import dataset_collect
+from cnn_ibvs_ros.checkpoint import CheckpointError, load_estimator
+from cnn_ibvs_ros.dataset import Dataset, DatasetError
+from cnn_ibvs_ros.network import resize_images
+from cnn_ibvs_ros.pose import DOF_NAMES, pose_error
+
+PAPER_MAE = {'x': 3.72, 'y': 3.58, 'z': 4.02, 'rz': 3.02}   # mm, mm, mm, deg (paper sec. 4.1)
+UNITS = {'x': 'mm', 'y': 'mm', 'z': 'mm', 'rz': 'deg'}
+DEFAULT_SEED = 1000
+DEFAULT_SAMPLES = 500
+
+
+def to_display_units(values):
+    """(..., 4) values in m / rad -> mm for x, y, z and degrees for rz."""
+    return np.asarray(values, dtype=float) * np.array([1e3, 1e3, 1e3, 180.0 / math.pi])
+
+
+def error_stats(predicted, true):
+    """Per-DOF absolute error statistics in mm / deg: {dof: {mae, median, p95, max}}."""
+    err = np.abs(to_display_units(pose_error(predicted, true)))
+    return {name: {'mae': float(err[:, i].mean()), 'median': float(np.median(err[:, i])),
+                   'p95': float(np.percentile(err[:, i], 95)), 'max': float(err[:, i].max())}
+            for i, name in enumerate(DOF_NAMES)}
+
+
+def format_mae(stats):
+    """'x 1.23 mm  y ...  rz 0.45 deg' from :func:`error_stats` output."""
+    return '  '.join(f'{n} {stats[n]["mae"]:.2f} {UNITS[n]}' for n in DOF_NAMES)
+
+
+def predict_in_batches(estimator, images, batch_size=64):
+    """(N, 4) poses of N images with a PoseEstimator, ``batch_size`` at a time."""
+    return np.concatenate([estimator.predict(images[i:i + batch_size])
+                           for i in range(0, len(images), batch_size)])
+
+
+def render_heldout(spec, input_size, workers=1, progress=True):
+    """Render all samples of ``spec`` -> (images resized to ``input_size``, true poses)."""
+    from tqdm import tqdm
+    width, height = input_size
+    images = np.empty((spec.samples, height, width, 3), np.uint8)
+    poses = np.empty((spec.samples, 4))
+    for index, pose, image in tqdm(
+            dataset_collect.render_samples(spec, range(spec.samples), workers),
+            total=spec.samples, desc='render', unit='img', disable=not progress):
+        images[index] = resize_images(image, input_size)[0]
+        poses[index] = pose
+    return images, poses
+
+
+def heldout_spec(metadata, seed, samples, randomize=None, config=None):
+    """The model's training-set CollectSpec with a new seed / size (config file as fallback)."""
+    stored = metadata.get('metadata', {}).get('dataset', {}).get('spec')
+    spec = (dataset_collect.CollectSpec.from_dict(stored) if stored
+            else dataset_collect.load_spec(config))
+    return spec.replace(seed=seed, samples=samples, randomize=randomize), stored
+
+
+def plot_predictions(path, predicted, true, stats, title):
+    """Four panels of predicted vs true (x, y, z in mm, rz in deg) -> PNG."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    pred, gt = to_display_units(predicted), to_display_units(true)
+    fig, axes = plt.subplots(2, 2, figsize=(9, 8.5))
+    for i, (ax, name) in enumerate(zip(axes.flat, DOF_NAMES)):
+        lo, hi = gt[:, i].min(), gt[:, i].max()
+        ax.plot([lo, hi], [lo, hi], color='0.6', lw=1, label='ideal')
+        ax.scatter(gt[:, i], pred[:, i], s=6, alpha=0.6, label='prediction')
+        ax.set(xlabel=f'true {name} ({UNITS[name]})', ylabel=f'predicted {name} ({UNITS[name]})',
+               title=f'{name}: MAE {stats[name]["mae"]:.2f} {UNITS[name]}, '
+                     f'p95 {stats[name]["p95"]:.2f} (paper MAE {PAPER_MAE[name]})')
+        ax.title.set_fontsize(9)
+        ax.legend(loc='upper left', fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def format_table(stats):
+    """Text table of :func:`error_stats` beside the paper's MAE."""
+    lines = [f'{"DOF":<4}{"MAE":>9}{"median":>9}{"p95":>9}{"max":>9}{"paper MAE":>11}  unit']
+    for name in DOF_NAMES:
+        s = stats[name]
+        lines.append(f'{name:<4}{s["mae"]:>9.3f}{s["median"]:>9.3f}{s["p95"]:>9.3f}'
+                     f'{s["max"]:>9.3f}{PAPER_MAE[name]:>11.2f}  {UNITS[name]}')
+    return '\n'.join(lines)
+
+
+def add_arguments(parser):
+    parser.add_argument('--model', default='',
+                        help='checkpoint (default: the shipped model models/default.pt)')
+    parser.add_argument('--dataset', type=Path, default=None,
+                        help='evaluate on this dataset directory instead of fresh renders')
+    parser.add_argument('--samples', type=int, default=None,
+                        help=f'images to render (default {DEFAULT_SAMPLES}) or, with --dataset, '
+                             f'use the first N (default all)')
+    parser.add_argument('--seed', type=int, default=DEFAULT_SEED,
+                        help='seed of the fresh poses; pick one not used for training '
+                             '(default: %(default)s)')
+    parser.add_argument('--randomize', action='store_true', default=None,
+                        help='render with domain randomisation (default: as the training set)')
+    parser.add_argument('--config', type=Path, default=None,
+                        help='dataset YAML for models that do not record their dataset spec')
+    parser.add_argument('--workers', type=int, default=dataset_collect.default_workers(),
+                        help='render processes (default: %(default)s)')
+    parser.add_argument('--device', default='auto', help='cpu, cuda or auto (default: auto)')
+    parser.add_argument('--plot', type=Path, default=None,
+                        help='predicted-vs-true PNG (default: ./<model name>_evaluation.png)')
+    parser.add_argument('--no-plot', action='store_true', help='skip the plot')
+    parser.add_argument('--json', action='store_true', help='print the figures as JSON')
+
+
+def evaluate(args, progress=True):
+    """Run an evaluation from parsed arguments -> result dict (see ``--json``)."""
+    estimator = load_estimator(args.model, args.device)
+    info = estimator.metadata
+    if args.dataset is not None:
+        data = Dataset(args.dataset)
+        count = len(data) if args.samples is None else min(args.samples, len(data))
+        images = data.images(resize_images, estimator.input_size, progress=progress)[:count]
+        poses = data.poses[:count]
+        source = {'dataset': str(data.directory), 'fingerprint': data.fingerprint,
+                  'samples': count}
+        if data.fingerprint == info.get('metadata', {}).get('dataset', {}).get('fingerprint'):
+            print('warning: this is the training dataset of the model; the figures are not '
+                  'held-out', file=sys.stderr)
+    else:
+        samples = DEFAULT_SAMPLES if args.samples is None else args.samples
+        spec, stored = heldout_spec(info, args.seed, samples, args.randomize, args.config)
+        if stored and stored.get('seed') == spec.seed:
+            print(f'warning: seed {spec.seed} is the training set\'s seed: these poses were '
+                  f'trained on; choose another --seed', file=sys.stderr)
+        images, poses = render_heldout(spec, estimator.input_size, args.workers, progress)
+        source = {'rendered': True, 'seed': spec.seed, 'samples': spec.samples,
+                  'randomize': spec.randomize}
+    predicted = predict_in_batches(estimator, images)
+    stats = error_stats(predicted, poses)
+    model_path = Path(info['path'])
+    plot = None
+    if not args.no_plot:
+        plot = args.plot or Path(f'{model_path.stem}_evaluation.png')
+        plot_predictions(plot, predicted, poses, stats,
+                         f'{model_path.name} ({info["preset"]}) on {len(poses)} images')
+        plot = str(plot)
+    return {'model': str(model_path), 'preset': info['preset'],
+            'input_size': list(estimator.input_size), 'source': source, 'stats': stats,
+            'units': UNITS, 'paper_mae': PAPER_MAE, 'plot': plot}
+
+
+def run(args):
+    try:
+        result = evaluate(args)
+    except (CheckpointError, DatasetError, ValueError, FileNotFoundError) as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    source = result['source']
+    where = (f'dataset {source["dataset"]}' if 'dataset' in source
+             else f'fresh renders, seed {source["seed"]}')
+    print(f'model {result["model"]} (preset {result["preset"]}, input '
+          f'{result["input_size"][0]}x{result["input_size"][1]}): {source["samples"]} images, {where}')
+    print(format_table(result['stats']))
+    if result['plot']:
+        print(f'plot {result["plot"]}')
+    return 0

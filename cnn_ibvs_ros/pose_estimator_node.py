@@ -1,0 +1,303 @@
+"""pose_estimator: the CNN as a ROS 2 node (one stream per image, shared weights).
+
+Subscribes ``camera/image_raw`` and publishes the network's pose of every frame it processes
+on ``pose_estimate/current``; the goal image's pose goes on ``pose_estimate/goal`` (latched).
+The goal comes from ``~/capture_goal`` (latest camera frame), the ``goal_image`` topic or the
+``goal_image_path`` parameter; ``~/clear_goal`` drops it and publishes an all-NaN pose on
+``pose_estimate/goal`` (latched), which consumers read as "no goal".
+
+Threading: subscription callbacks only store the newest message; one worker thread decodes,
+runs torch and publishes.  A frame arriving while the worker is busy replaces the pending one
+(counted as skipped).  Goal images are estimated on the same worker, with ``predict_one``.
+"""
+import math
+import re
+import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from geometry_msgs.msg import PoseStamped
+from sensor_msgs.msg import Image
+from std_srvs.srv import Trigger
+
+from cnn_ibvs_ros.checkpoint import CheckpointError, load_estimator
+from cnn_ibvs_ros.image_conversion import ImageConversionError, image_msg_to_rgb, load_image_file
+from cnn_ibvs_ros.msg_conversions import pose4_to_pose_stamped
+
+DEVICE_PATTERN = re.compile(r'auto|cpu|cuda(:\d+)?')
+DEVICE_CHOICES = 'auto, cpu, cuda, cuda:N'
+GOAL_WAIT_S = 30.0          # how long ~/capture_goal waits for the goal's estimate
+WARN_THROTTLE_S = 5.0
+
+IMAGE_QOS = QoSProfile(
+    history=qos_profile_sensor_data.history, depth=1,
+    reliability=qos_profile_sensor_data.reliability,
+    durability=qos_profile_sensor_data.durability)
+LATCHED_QOS = QoSProfile(
+    depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def _format_pose(pose):
+    return 'x={:.4f} y={:.4f} z={:.4f} rz={:.4f}'.format(*pose)
+
+
+class PoseEstimatorNode(Node):
+    """Thin wrapper around :func:`cnn_ibvs_ros.checkpoint.load_estimator`."""
+
+    def __init__(self, **kwargs):
+        super().__init__('pose_estimator', **kwargs)
+        self._declare_parameters()
+        device = self.get_parameter('device').value
+        if not DEVICE_PATTERN.fullmatch(device):
+            raise ValueError(f"parameter device='{device}': must be one of {DEVICE_CHOICES}")
+        torch_threads = self.get_parameter('torch_threads').value
+        if torch_threads < 0:
+            raise ValueError(f'parameter torch_threads={torch_threads}: must be >= 0')
+        self._frame_id = self.get_parameter('frame_id').value
+        if not self._frame_id:
+            raise ValueError('parameter frame_id must not be empty')
+        self._lock = threading.Lock()
+        self._stopping = False
+        self._latest = None          # newest camera frame (for ~/capture_goal)
+        self._pending = None         # newest frame not yet taken by the worker
+        self._counts = {'processed': 0, 'skipped': 0, 'bad': 0}
+        self._goal_pose = None       # cached goal estimate, None = no goal
+        self._goal_generation = 0    # bumped by every goal change, so stale jobs don't publish
+        self._staged_goal = None     # (path, image) validated by the parameter callback
+        # The one thread that runs torch: it loads the model, then serves frames and goals.
+        self._worker = ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix='pose_estimator_worker',
+            initializer=self._init_worker, initargs=(torch_threads,))
+        try:  # CheckpointError (file + problem) propagates: no model, no node.
+            self._estimator = self._worker.submit(
+                load_estimator, self.get_parameter('model_path').value or None, device).result()
+        except BaseException:
+            self._worker.shutdown()
+            raise
+        self.get_logger().info(
+            f'model loaded on {self._estimator.device}, input size {self._estimator.input_size}')
+
+        self._current_pub = self.create_publisher(PoseStamped, 'pose_estimate/current', 1)
+        self._goal_pub = self.create_publisher(PoseStamped, 'pose_estimate/goal', LATCHED_QOS)
+        self._image_sub = self.create_subscription(
+            Image, 'camera/image_raw', self._on_image, IMAGE_QOS)
+        self.create_subscription(Image, 'goal_image', self._on_goal_image, 1)
+        self.create_service(Trigger, '~/capture_goal', self._on_capture_goal)
+        self.create_service(Trigger, '~/clear_goal', self._on_clear_goal)
+
+        goal_path = self.get_parameter('goal_image_path').value
+        if goal_path:
+            try:
+                self._set_goal(load_image_file(goal_path), f"file '{goal_path}'", None)
+            except ImageConversionError as exc:
+                self.get_logger().error(f'goal_image_path: {exc}; starting without a goal')
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+    def _declare_parameters(self):
+        def desc(text, type_, read_only=False, constraints=''):
+            return ParameterDescriptor(description=text, type=type_, read_only=read_only,
+                                       additional_constraints=constraints)
+
+        string, integer = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_INTEGER
+        self.declare_parameter('model_path', '', desc(
+            "checkpoint (.pt) to load; '' = the shipped model", string, read_only=True))
+        self.declare_parameter('device', 'auto', desc(
+            'torch device for inference', string, True, 'one of: ' + DEVICE_CHOICES))
+        self.declare_parameter('torch_threads', 0, desc(
+            'CPU threads for torch on the worker; 0 = torch default', integer, True, '>= 0'))
+        self.declare_parameter('goal_image_path', '', desc(
+            "image file used as the goal; setting it (again) loads it; '' = none", string))
+        self.declare_parameter('frame_id', 'base_link', desc(
+            'frame_id of the published estimates', string, constraints='non-empty'))
+
+    # ---------------------------------------------------------------- parameters
+
+    def _validate_parameters(self, params):
+        """on-set callback: refuse bad values; a goal file is loaded here so errors can refuse."""
+        self._staged_goal = None
+        for param in params:
+            if param.name == 'frame_id' and not param.value:
+                return SetParametersResult(successful=False, reason='frame_id must not be empty')
+            if param.name == 'goal_image_path' and param.value:
+                try:
+                    self._staged_goal = (param.value, load_image_file(param.value))
+                except ImageConversionError as exc:
+                    return SetParametersResult(
+                        successful=False, reason=f'{exc}; the current goal is kept')
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params):
+        """post-set callback: act on accepted values."""
+        for param in params:
+            if param.name == 'frame_id':
+                self._frame_id = param.value
+        if self._staged_goal is not None:
+            path, image = self._staged_goal
+            self._staged_goal = None
+            self._set_goal(image, f"file '{path}'", None)
+
+    # ---------------------------------------------------------------- camera frames
+
+    def _on_image(self, msg):
+        with self._lock:
+            self._latest = msg
+            if self._stopping:
+                return
+            replaced = self._pending is not None
+            self._pending = msg
+        if replaced:  # the worker will pick up this newer frame instead
+            skipped = self._count('skipped')
+            self.get_logger().debug(f'{skipped} frames skipped so far (worker busy)',
+                                    throttle_duration_sec=WARN_THROTTLE_S)
+        else:
+            self._worker.submit(self._process_pending)
+
+    def _count(self, key):
+        with self._lock:
+            self._counts[key] += 1
+            return self._counts[key]
+
+    def _process_pending(self):
+        """Worker: decode the newest frame, estimate its pose, publish it."""
+        with self._lock:
+            msg, self._pending = self._pending, None
+        try:
+            image = image_msg_to_rgb(msg)
+        except ImageConversionError as exc:
+            bad = self._count('bad')
+            self.get_logger().warn(f'skipping camera frame: {exc} ({bad} bad frames so far)',
+                                   throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        try:
+            pose = self._estimator.predict_one(image)
+        except Exception as exc:  # keep the worker alive whatever torch throws
+            self.get_logger().error(f'inference failed: {exc!r}',
+                                    throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        self._current_pub.publish(
+            pose4_to_pose_stamped(pose, msg.header.stamp, self._frame_id))
+        self._count('processed')
+
+    # ---------------------------------------------------------------- goal
+
+    def _set_goal(self, image, source, stamp):
+        """Queue the estimate of a goal image on the worker; returns its Future (-> pose)."""
+        with self._lock:
+            self._goal_generation += 1
+            generation = self._goal_generation
+        return self._worker.submit(self._estimate_goal, image, source, stamp, generation)
+
+    def _estimate_goal(self, image, source, stamp, generation):
+        try:
+            pose = self._estimator.predict_one(image)
+        except Exception as exc:
+            self.get_logger().error(f'goal from {source} not set: inference failed: {exc!r}')
+            raise
+        with self._lock:
+            if generation != self._goal_generation:   # cleared or replaced meanwhile
+                return pose
+            self._goal_pose = pose
+            stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
+            self._goal_pub.publish(pose4_to_pose_stamped(pose, stamp, self._frame_id))
+        self.get_logger().info(f'goal set from {source}: {_format_pose(pose)}')
+        return pose
+
+    def _on_goal_image(self, msg):
+        try:
+            image = image_msg_to_rgb(msg)
+        except ImageConversionError as exc:
+            self.get_logger().warn(f'ignoring goal_image: {exc}',
+                                   throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        self._set_goal(image, 'goal_image topic', msg.header.stamp)
+
+    def _on_capture_goal(self, request, response):
+        with self._lock:
+            msg = self._latest
+        if msg is None:
+            response.success = False
+            response.message = f'no camera frame received yet on {self._image_sub.topic_name}'
+            return response
+        try:
+            image = image_msg_to_rgb(msg)
+        except ImageConversionError as exc:
+            response.success = False
+            response.message = f'latest camera frame unusable: {exc}'
+            return response
+        future = self._set_goal(image, 'captured camera frame', msg.header.stamp)
+        try:
+            pose = future.result(timeout=GOAL_WAIT_S)
+        except Exception as exc:
+            response.success = False
+            response.message = f'goal estimate failed: {exc!r}'
+            return response
+        response.success = True
+        response.message = 'goal captured: ' + _format_pose(pose)
+        return response
+
+    def _on_clear_goal(self, request, response):
+        with self._lock:
+            had_goal = self._goal_pose is not None
+            self._goal_generation += 1
+            self._goal_pose = None
+            # The latched all-NaN pose replaces the goal for current and late subscribers.
+            self._goal_pub.publish(pose4_to_pose_stamped(
+                [math.nan] * 4, self.get_clock().now().to_msg(), self._frame_id))
+        response.success = True
+        response.message = 'goal cleared' if had_goal else 'there was no goal'
+        self.get_logger().info(response.message)
+        return response
+
+    # ---------------------------------------------------------------- state and shutdown
+
+    @property
+    def goal_pose(self):
+        """Cached (4,) goal estimate, or None without a goal."""
+        with self._lock:
+            return self._goal_pose
+
+    @property
+    def frame_counts(self):
+        """Counts of camera frames: processed, skipped (replaced while busy), bad (undecodable)."""
+        with self._lock:
+            return dict(self._counts)
+
+    @staticmethod
+    def _init_worker(torch_threads):
+        if torch_threads:
+            import torch
+            torch.set_num_threads(torch_threads)
+
+    def destroy_node(self):
+        """Stop the worker (finishing the job it is on) before destroying the node."""
+        with self._lock:
+            self._stopping = True
+        self._worker.shutdown(wait=True, cancel_futures=True)
+        return super().destroy_node()
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    try:
+        node = PoseEstimatorNode()
+    except (CheckpointError, ValueError) as exc:
+        rclpy.logging.get_logger('pose_estimator').fatal(str(exc))
+        rclpy.try_shutdown()
+        return 1
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    sys.exit(main())

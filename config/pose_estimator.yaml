@@ -1,0 +1,10 @@
+# Parameters of the pose_estimator node (ros2 run cnn_ibvs_ros pose_estimator --ros-args
+# --params-file config/pose_estimator.yaml).  model_path, device and torch_threads are read
+# once at start-up; goal_image_path and frame_id can be changed at run time (ros2 param set).
+/**/pose_estimator:  # any namespace
+  ros__parameters:
+    model_path: ''          # checkpoint (.pt); '' = the shipped model cnn_ibvs_ros/models/default.pt
+    device: auto            # auto | cpu | cuda | cuda:N  (auto = cuda when available)
+    torch_threads: 0        # CPU threads for torch on the worker; 0 = torch's default
+    goal_image_path: ''     # PNG/JPEG used as the goal image; '' = no goal until one is given
+    frame_id: base_link     # frame_id of pose_estimate/current and pose_estimate/goal

@@ -1,0 +1,62 @@
+"""A tiny collect -> train -> evaluate run through the ``cnn_ibvs`` CLI."""
+import csv
+import json
+
+import numpy as np
+import torch
+
+from cnn_ibvs_ros import cli
+from cnn_ibvs_ros.checkpoint import load_estimator
+from cnn_ibvs_ros.dataset import Dataset
+
+torch.set_num_threads(1)
+
+
+def test_collect_train_evaluate(tmp_path, capsys):
+    data_dir, model = tmp_path / 'data', tmp_path / 'run' / 'model.pt'
+    assert cli.main(['collect', '--out', str(data_dir), '--samples', '24', '--seed', '1',
+                     '--width', '96', '--height', '72', '--workers', '1']) == 0
+    assert len(Dataset(data_dir)) == 24
+
+    assert cli.main(['train', '--dataset', str(data_dir), '--out', str(model), '--epochs', '12',
+                     '--batch-size', '5', '--val', '4', '--threads', '1', '--device', 'cpu']) == 0
+    out = capsys.readouterr().out
+    assert 'best epoch' in out and 'rz' in out
+    with open(model.with_name('model.history.csv')) as f:
+        history = list(csv.DictReader(f))
+    assert len(history) == 12
+    losses = [float(row['train_loss']) for row in history]
+    assert losses[-1] < 0.3 * losses[0], losses
+    assert model.with_name('model.loss.png').stat().st_size > 0
+
+    estimator = load_estimator(model, device='cpu')
+    meta = estimator.metadata['metadata']
+    assert meta['dataset']['fingerprint'] == Dataset(data_dir).fingerprint
+    assert meta['dataset']['spec']['seed'] == 1 and meta['intrinsics']['width'] == 96
+    assert set(meta['metrics']['val_mae']) == {'x', 'y', 'z', 'rz'}
+
+    plot = tmp_path / 'eval.png'
+    assert cli.main(['evaluate', '--model', str(model), '--samples', '8', '--seed', '77',
+                     '--workers', '1', '--device', 'cpu', '--plot', str(plot), '--json']) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report['source'] == {'rendered': True, 'seed': 77, 'samples': 8, 'randomize': False}
+    assert report['paper_mae'] == {'x': 3.72, 'y': 3.58, 'z': 4.02, 'rz': 3.02}
+    for name in ('x', 'y', 'z', 'rz'):
+        stats = report['stats'][name]
+        assert 0 <= stats['median'] <= stats['max'] and np.isfinite(stats['mae'])
+        assert stats['p95'] <= stats['max'] + 1e-9
+    assert plot.stat().st_size > 0
+
+    # The same figures from the stored dataset, as a table.
+    assert cli.main(['evaluate', '--model', str(model), '--dataset', str(data_dir),
+                     '--no-plot', '--device', 'cpu']) == 0
+    captured = capsys.readouterr()
+    assert 'paper MAE' in captured.out and '3.72' in captured.out
+    assert 'training dataset' in captured.err
+
+
+def test_cli_errors_are_one_line_messages(tmp_path, capsys):
+    assert cli.main(['evaluate', '--model', str(tmp_path / 'missing.pt'), '--no-plot']) == 1
+    assert 'missing.pt: no such checkpoint file' in capsys.readouterr().err
+    assert cli.main(['train', '--dataset', str(tmp_path / 'nothing')]) == 1
+    assert 'no such dataset directory' in capsys.readouterr().err

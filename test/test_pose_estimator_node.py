@@ -1,0 +1,312 @@
+"""pose_estimator node, in process: estimates, bad frames, the three goal routes, clear_goal."""
+import threading
+import time
+
+import cv2
+import numpy as np
+import pytest
+import rclpy
+import torch
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+from std_srvs.srv import Trigger
+
+from cnn_ibvs_ros.checkpoint import load_estimator, save_checkpoint
+from cnn_ibvs_ros.image_conversion import rgb_to_image_msg
+from cnn_ibvs_ros.msg_conversions import pose_stamped_to_pose4
+from cnn_ibvs_ros.network import build_network
+from cnn_ibvs_ros.normalization import PoseNormalizer
+from cnn_ibvs_ros.pose_estimator_node import LATCHED_QOS, PoseEstimatorNode
+
+TIMEOUT_S = 10.0
+
+
+def pattern(seed, height=72, width=96):
+    """A distinctive RGB test image: a coloured rectangle on a coloured gradient."""
+    rng = np.random.default_rng(seed)
+    image = np.empty((height, width, 3), np.uint8)
+    image[...] = np.linspace(0, 255, width, dtype=np.uint8)[None, :, None]
+    image = (image * rng.uniform(0.2, 1.0, 3)).astype(np.uint8)
+    y, x = rng.integers(0, height // 2), rng.integers(0, width // 2)
+    image[y:y + height // 3, x:x + width // 3] = rng.integers(0, 256, 3)
+    return image
+
+
+CURRENT, GOAL = pattern(1), pattern(2)
+
+
+@pytest.fixture(scope='module')
+def model_path(tmp_path_factory):
+    """An untrained checkpoint: its poses are arbitrary but differ from image to image."""
+    torch.manual_seed(0)
+    normalizer = PoseNormalizer({'x': (0.3, 0.5), 'y': (-0.1, 0.1), 'z': (0.2, 0.4),
+                                 'rz': (-1.0, 1.0)})
+    return save_checkpoint(tmp_path_factory.mktemp('model') / 'tiny.pt',
+                           build_network('default'), normalizer)
+
+
+@pytest.fixture(scope='module')
+def reference(model_path):
+    """The same checkpoint outside the node: what the node must publish for an image."""
+    estimator = load_estimator(str(model_path), 'cpu')
+    return estimator.predict_one
+
+
+@pytest.fixture
+def goal_file(tmp_path):
+    path = tmp_path / 'goal.png'
+    cv2.imwrite(str(path), cv2.cvtColor(GOAL, cv2.COLOR_RGB2BGR))
+    return path
+
+
+def stamp(sec):
+    return Time(sec=sec, nanosec=500)
+
+
+class Harness:
+    """The node under test plus a 'tester' node with the other ends of its interface."""
+
+    def __init__(self, context, model_path, **params):
+        params = {'model_path': str(model_path), 'device': 'cpu', 'torch_threads': 1, **params}
+        overrides = [Parameter(name, value=value) for name, value in params.items()]
+        self.node = PoseEstimatorNode(context=context, parameter_overrides=overrides)
+        self.tester = rclpy.create_node('tester', context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.tester)
+        self.camera = self.tester.create_publisher(Image, 'camera/image_raw',
+                                                   qos_profile_sensor_data)
+        self.goal_image = self.tester.create_publisher(Image, 'goal_image', 1)
+        self.current, self.goals = [], []
+        self.tester.create_subscription(PoseStamped, 'pose_estimate/current',
+                                        self.current.append, 10)
+        self.subscribe_goal(self.goals)
+        self.params = AsyncParameterClient(self.tester, 'pose_estimator')
+
+    def subscribe_goal(self, sink):
+        return self.tester.create_subscription(PoseStamped, 'pose_estimate/goal', sink.append,
+                                               LATCHED_QOS)
+
+    def spin_until(self, condition, timeout=TIMEOUT_S, every=None):
+        """Spin until condition() holds (or timeout); call every() about each 0.1 s meanwhile."""
+        deadline = time.monotonic() + timeout
+        next_call = 0.0
+        while not condition() and time.monotonic() < deadline:
+            if every is not None and time.monotonic() >= next_call:
+                every()
+                next_call = time.monotonic() + 0.1
+            self.executor.spin_once(timeout_sec=0.02)
+        return condition()
+
+    def estimate_for(self, msg):
+        """Publish a camera frame (again, as it is best effort) until its estimate comes back."""
+        sec = msg.header.stamp.sec
+        found = lambda: [m for m in self.current if m.header.stamp.sec == sec]  # noqa: E731
+        assert self.spin_until(found, every=lambda: self.camera.publish(msg)), \
+            f'no estimate for frame {sec}'
+        return found()[0]
+
+    def trigger(self, service):
+        client = self.tester.create_client(Trigger, f'pose_estimator/{service}')
+        assert client.wait_for_service(timeout_sec=TIMEOUT_S)
+        future = client.call_async(Trigger.Request())
+        assert self.spin_until(future.done)
+        return future.result()
+
+    def set_param(self, name, value):
+        assert self.params.wait_for_services(timeout_sec=TIMEOUT_S)
+        future = self.params.set_parameters([Parameter(name, value=value)])
+        assert self.spin_until(future.done)
+        return future.result().results[0]
+
+    def close(self):
+        self.executor.shutdown()
+        if self.node is not None:
+            self.node.destroy_node()
+        self.tester.destroy_node()
+
+
+@pytest.fixture
+def make_harness(model_path):
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    made = []
+
+    def make(**params):
+        made.append(Harness(context, model_path, **params))
+        return made[-1]
+
+    yield make
+    for harness in made:
+        harness.close()
+    rclpy.try_shutdown(context=context)
+
+
+def assert_pose(msg, expected, frame_id='base_link'):
+    assert msg.header.frame_id == frame_id
+    q = msg.pose.orientation
+    assert (q.x, q.y) == (0.0, 0.0) and q.z ** 2 + q.w ** 2 == pytest.approx(1.0)
+    np.testing.assert_allclose(pose_stamped_to_pose4(msg), expected, atol=1e-5)
+
+
+def test_estimate_carries_image_stamp_and_matches_the_network(make_harness, reference):
+    h = make_harness()
+    msg = h.estimate_for(rgb_to_image_msg(CURRENT, stamp(7), 'camera_optical_frame'))
+    assert msg.header.stamp == stamp(7)
+    assert_pose(msg, reference(CURRENT))
+
+
+def raw_image(pixels, encoding, sec, pad=0):
+    """An Image message with ``pad`` garbage bytes after each row."""
+    pixels = pixels.reshape(pixels.shape[0], pixels.shape[1], -1)
+    rows = np.full((pixels.shape[0], pixels[0].size + pad), 0xAB, np.uint8)
+    rows[:, :pixels[0].size] = pixels.reshape(pixels.shape[0], -1)
+    msg = Image(height=pixels.shape[0], width=pixels.shape[1], encoding=encoding,
+                step=rows.shape[1])
+    msg.header.stamp = stamp(sec)
+    msg.data = rows.tobytes()
+    return msg
+
+
+def test_accepted_encodings_padding_and_sizes(make_harness, reference):
+    h = make_harness()
+    odd = pattern(4, height=37, width=101)
+    grey = CURRENT[..., 1]
+    cases = [(raw_image(CURRENT[..., ::-1], 'bgr8', 1), CURRENT),
+             (raw_image(grey, 'mono8', 2), np.dstack([grey] * 3)),
+             (raw_image(CURRENT, 'rgb8', 3, pad=5), CURRENT),
+             (raw_image(odd, 'rgb8', 4), odd)]
+    for msg, expected in cases:
+        assert_pose(h.estimate_for(msg), reference(expected))
+
+
+def test_bad_frames_are_skipped_and_the_next_good_one_works(make_harness, reference):
+    h = make_harness()
+    good = raw_image(CURRENT, 'rgb8', 0)
+    bad = [raw_image(CURRENT, '16UC1', 1), raw_image(CURRENT, 'rgb8', 2),
+           raw_image(CURRENT, 'rgb8', 3), Image(height=0, width=96, encoding='rgb8', step=288)]
+    bad[3].header.stamp = stamp(4)          # zero size
+    bad[1].step = 10                        # step < width * 3
+    bad[2].data = bad[2].data[:-1]          # truncated
+    for sec, msg in enumerate(bad, start=1):
+        count = h.node.frame_counts['bad']
+        assert h.spin_until(lambda: h.node.frame_counts['bad'] > count,
+                            every=lambda: h.camera.publish(msg)), f'bad frame {sec} not seen'
+        good.header.stamp = stamp(10 + sec)
+        assert_pose(h.estimate_for(good), reference(CURRENT))
+    assert not [m for m in h.current if m.header.stamp.sec < 10]
+
+
+def test_frames_arriving_while_busy_replace_the_pending_one(make_harness):
+    h = make_harness()
+    release = threading.Event()
+    h.node._worker.submit(release.wait)  # occupy the worker thread (white-box)
+    first, last = rgb_to_image_msg(CURRENT, stamp(1)), rgb_to_image_msg(CURRENT, stamp(2))
+    for msg, skipped in ((first, 1), (last, 2)):
+        assert h.spin_until(lambda: h.node.frame_counts['skipped'] >= skipped,
+                            every=lambda: h.camera.publish(msg))
+    release.set()
+    assert h.spin_until(lambda: h.current)
+    h.spin_until(lambda: False, timeout=0.3)   # nothing else may follow
+    assert [m.header.stamp.sec for m in h.current] == [2]
+    assert h.node.frame_counts['processed'] == 1
+
+
+def test_capture_goal_uses_the_latest_frame(make_harness, reference):
+    h = make_harness()
+    response = h.trigger('capture_goal')
+    assert not response.success and 'no camera frame received yet' in response.message
+    h.estimate_for(rgb_to_image_msg(GOAL, stamp(3)))
+    response = h.trigger('capture_goal')
+    assert response.success, response.message
+    assert h.spin_until(lambda: h.goals)
+    assert h.goals[-1].header.stamp == stamp(3)
+    assert_pose(h.goals[-1], reference(GOAL))
+    np.testing.assert_allclose(h.node.goal_pose, reference(GOAL), atol=1e-5)
+
+
+def test_goal_image_topic(make_harness, reference):
+    h = make_harness()
+    msg = raw_image(GOAL[..., ::-1], 'bgr8', 5, pad=2)
+    assert h.spin_until(lambda: h.goals, every=lambda: h.goal_image.publish(msg))
+    assert h.goals[-1].header.stamp == stamp(5)
+    assert_pose(h.goals[-1], reference(GOAL))
+
+
+def test_goal_image_path_at_start_is_latched(make_harness, reference, goal_file):
+    h = make_harness(goal_image_path=str(goal_file))
+    assert h.spin_until(lambda: h.node.goal_pose is not None)
+    late = []
+    h.subscribe_goal(late)                 # subscribes after the goal was published
+    assert h.spin_until(lambda: late)
+    assert_pose(late[0], reference(GOAL))
+
+
+def test_bad_goal_image_path_at_start_starts_without_goal(make_harness, tmp_path, reference):
+    h = make_harness(goal_image_path=str(tmp_path / 'missing.png'))
+    h.estimate_for(rgb_to_image_msg(CURRENT, stamp(1)))   # the node runs
+    assert h.node.goal_pose is None and not h.goals
+
+
+def test_goal_image_path_at_run_time_and_bad_paths_refused(
+        make_harness, reference, goal_file, tmp_path):
+    h = make_harness()
+    result = h.set_param('goal_image_path', str(goal_file))
+    assert result.successful, result.reason
+    assert h.spin_until(lambda: h.goals)
+    assert_pose(h.goals[-1], reference(GOAL))
+    not_image = tmp_path / 'notes.png'
+    not_image.write_text('hello')
+    for path, problem in [(tmp_path / 'missing.png', 'no such file'),
+                          (not_image, 'not a readable image'), (tmp_path, 'not a regular file')]:
+        result = h.set_param('goal_image_path', str(path))
+        assert not result.successful
+        assert str(path) in result.reason and problem in result.reason
+        assert h.node.get_parameter('goal_image_path').value == str(goal_file)
+        np.testing.assert_allclose(h.node.goal_pose, reference(GOAL), atol=1e-5)
+    assert len(h.goals) == 1
+
+
+def test_clear_goal_publishes_a_latched_nan_goal(make_harness, goal_file):
+    h = make_harness(goal_image_path=str(goal_file))
+    assert h.spin_until(lambda: h.goals)
+    assert np.isfinite(pose_stamped_to_pose4(h.goals[-1])).all()
+    response = h.trigger('clear_goal')
+    assert response.success and response.message == 'goal cleared'
+    assert h.node.goal_pose is None
+    late = []
+    h.subscribe_goal(late)
+    for sink in (h.goals, late):           # the current and a late subscriber are told
+        assert h.spin_until(lambda: sink and np.isnan(pose_stamped_to_pose4(sink[-1])).all())
+    assert h.trigger('clear_goal').message == 'there was no goal'
+
+
+def test_frame_id_parameter_and_read_only_model(make_harness):
+    h = make_harness(frame_id='world')
+    assert h.estimate_for(rgb_to_image_msg(CURRENT, stamp(1))).header.frame_id == 'world'
+    assert h.set_param('frame_id', 'base').successful
+    assert h.estimate_for(rgb_to_image_msg(CURRENT, stamp(2))).header.frame_id == 'base'
+    result = h.set_param('frame_id', '')
+    assert not result.successful and 'frame_id' in result.reason
+    assert not h.set_param('model_path', '/tmp/other.pt').successful
+
+
+def test_bad_device_is_refused(make_harness):
+    with pytest.raises(ValueError, match="device='gpu'"):
+        make_harness(device='gpu')
+
+
+def test_destroy_node_joins_the_worker(make_harness):
+    h = make_harness()
+    h.estimate_for(rgb_to_image_msg(CURRENT, stamp(1)))
+    workers = [t for t in threading.enumerate() if t.name.startswith('pose_estimator_worker')]
+    assert workers
+    h.executor.remove_node(h.node)
+    h.node.destroy_node()
+    h.node = None
+    assert not any(t.is_alive() for t in workers)

@@ -1,0 +1,243 @@
+"""In-process tests of the servo_controller node: one rclpy Context per test (conftest)."""
+import math
+import time
+
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Bool
+from std_srvs.srv import SetBool
+
+from cnn_ibvs_ros.msg_conversions import pose4_to_pose_stamped, twist_stamped_to_twist4
+from cnn_ibvs_ros.servo_controller_node import LATCHED_QOS, ServoControllerNode
+
+GOAL = (0.40, 0.00, 0.35, 0.0)
+
+
+class Harness:
+    """The node under test plus a probe node that feeds estimates and records every output."""
+
+    def __init__(self, context, executor, early_goal=None, **overrides):
+        self.probe = p = rclpy.create_node('probe', context=context)
+        self.goal_pub = p.create_publisher(PoseStamped, 'pose_estimate/goal', LATCHED_QOS)
+        if early_goal is not None:  # published before the controller exists
+            self.goal_pub.publish(self.pose(early_goal))
+        params = {'start_enabled': True, 'gains': [2.0, 2.0, 2.0, 2.0], 'input_timeout': 5.0}
+        params.update(overrides)
+        self.node = ServoControllerNode(
+            context=context,
+            parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+        self.executor = executor
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.probe)
+        self.cmds, self.errors, self.converged, self.diags = [], [], [], []
+        p.create_subscription(TwistStamped, 'cmd_twist', self.cmds.append, 10)
+        p.create_subscription(TwistStamped, 'servo/error', self.errors.append, 10)
+        p.create_subscription(Bool, 'servo/converged', lambda m: self.converged.append(m.data),
+                              LATCHED_QOS)
+        p.create_subscription(DiagnosticArray, '/diagnostics', self.diags.append, 10)
+        self.current_pub = p.create_publisher(PoseStamped, 'pose_estimate/current', 10)
+        self.enable_client = p.create_client(SetBool, 'servo_controller/enable')
+        self.params_client = p.create_client(SetParameters, 'servo_controller/set_parameters')
+
+    def spin_until(self, condition, timeout=5.0):
+        deadline = time.monotonic() + timeout
+        while not condition():
+            assert time.monotonic() < deadline, 'timed out waiting for the node'
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def spin_for(self, seconds):
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    @staticmethod
+    def pose(pose4, stamp_sec=0, frame_id='base_link'):
+        msg = pose4_to_pose_stamped(pose4, frame_id=frame_id)
+        msg.header.stamp.sec = stamp_sec
+        return msg
+
+    def connect(self):
+        """Wait until the probe's publishers are matched, so nothing sent is lost."""
+        pubs = (self.current_pub, self.goal_pub, self.node._cmd_pub, self.node._error_pub,
+                self.node._converged_pub, self.node._diag_pub)
+        self.spin_until(lambda: all(pub.get_subscription_count() > 0 for pub in pubs))
+
+    def send_goal(self, pose4=GOAL):
+        self.goal_pub.publish(self.pose(pose4))
+        self.spin_until(lambda: self.node._controller.goal is not None)
+
+    def send_current(self, pose4, stamp_sec=7):
+        """Publish one estimate and wait until the node has acted on it (its error appears)."""
+        count = len(self.errors)
+        self.current_pub.publish(self.pose(pose4, stamp_sec))
+        self.spin_until(lambda: len(self.errors) > count)
+
+    def call(self, client, request):
+        assert client.wait_for_service(timeout_sec=5.0)
+        future = client.call_async(request)
+        self.spin_until(future.done)
+        return future.result()
+
+    def wait_state(self, state):
+        """Wait for a diagnostics message reporting ``state``; return its status."""
+        def matching():
+            return [d.status[0] for d in self.diags if values(d.status[0])['state'] == state]
+        self.spin_until(matching)
+        return matching()[-1]
+
+
+@pytest.fixture
+def harness(ros_context, executor):
+    """``harness(**parameter_overrides)``: a connected Harness on the test's context."""
+    def factory(**overrides):
+        h = Harness(ros_context, executor, **overrides)
+        h.connect()
+        return h
+    return factory
+
+
+def values(status):
+    return {kv.key: kv.value for kv in status.values}
+
+
+def twist4(msg):
+    return tuple(twist_stamped_to_twist4(msg))
+
+
+def test_command_error_and_convergence(harness):
+    h = harness(converge_cycles=2)
+    h.send_goal()
+    h.spin_until(lambda: h.converged == [False])  # latched initial value
+    h.send_current((0.41, -0.02, 0.35, math.radians(-10.0)))
+    h.spin_until(lambda: h.cmds)
+    cmd = h.cmds[-1]
+    assert cmd.header.frame_id == 'base_link'
+    assert twist4(cmd) == pytest.approx((-0.02, 0.04, 0.0, 2.0 * math.radians(10.0)))
+    err = h.errors[-1]
+    assert err.header.stamp.sec == 7 and err.header.frame_id == 'base_link'
+    assert (err.twist.linear.x, err.twist.linear.y, err.twist.angular.z) == \
+        pytest.approx((0.01, -0.02, math.radians(-10.0)))
+    assert err.twist.angular.x == err.twist.angular.y == 0.0
+    status = h.wait_state('servoing')
+    assert status.level == DiagnosticStatus.OK and status.name == 'servo_controller: servo'
+    assert float(values(status)['e_rz (rad)']) == pytest.approx(math.radians(-10.0))
+
+    for _ in range(2):
+        h.send_current(GOAL)
+    h.spin_until(lambda: h.converged == [False, True])
+    h.wait_state('converged')
+
+
+def test_disable_sends_one_zero_then_stays_quiet(harness):
+    h = harness()
+    h.send_goal()
+    h.send_current((0.42, 0.0, 0.35, 0.0))
+    h.spin_until(lambda: h.cmds)
+    reply = h.call(h.enable_client, SetBool.Request(data=False))
+    assert reply.success and 'disabled' in reply.message
+    h.spin_until(lambda: twist4(h.cmds[-1]) == (0.0, 0.0, 0.0, 0.0))
+    count = len(h.cmds)
+    errors = len(h.errors)
+    h.send_current((0.43, 0.0, 0.35, 0.0))
+    h.send_current((0.44, 0.0, 0.35, 0.0))
+    h.spin_for(0.2)
+    assert len(h.cmds) == count  # no command while disabled, ...
+    assert len(h.errors) == errors + 2  # ... but the error is still reported
+    h.wait_state('disabled')
+
+    assert h.call(h.enable_client, SetBool.Request(data=True)).success
+    h.send_current((0.43, 0.0, 0.35, 0.0))
+    h.spin_until(lambda: len(h.cmds) > count)
+    assert h.cmds[-1].twist.linear.x == pytest.approx(-0.06)
+
+
+def test_start_disabled_by_default(harness):
+    h = harness(start_enabled=False)
+    h.send_goal()
+    h.send_current((0.42, 0.0, 0.35, 0.0))
+    h.spin_for(0.1)
+    assert h.cmds == []
+    h.wait_state('disabled')
+
+
+def test_stale_input_sends_zero_and_reports_the_reason(harness):
+    h = harness(input_timeout=0.2)
+    h.send_goal()
+    h.send_current((0.42, 0.0, 0.35, 0.0))
+    h.spin_until(lambda: h.cmds)
+    status = h.wait_state('stale_input')
+    assert status.level == DiagnosticStatus.ERROR
+    assert 'no current pose estimate for' in status.message
+    assert twist4(h.cmds[-1]) == (0.0, 0.0, 0.0, 0.0)
+    count = len(h.cmds)
+    h.spin_for(0.2)
+    assert len(h.cmds) == count  # the zero is sent once
+
+
+def test_no_goal_is_a_warning_without_command(harness):
+    h = harness()
+    h.current_pub.publish(h.pose((0.42, 0.0, 0.35, 0.0)))
+    assert h.wait_state('no_goal').level == DiagnosticStatus.WARN
+    assert all(twist4(c) == (0.0, 0.0, 0.0, 0.0) for c in h.cmds)
+
+
+def test_goal_published_before_start_arrives_and_nan_goal_clears_it(harness):
+    h = harness(early_goal=(0.3, 0.1, 0.3, 0.5))
+    h.spin_until(lambda: h.node._controller.goal is not None)
+    assert h.node._controller.goal == pytest.approx((0.3, 0.1, 0.3, 0.5))
+    h.goal_pub.publish(h.pose((math.nan, 0.0, 0.0, 0.0)))
+    h.spin_until(lambda: h.node._controller.goal is None)
+
+
+def test_estimate_in_another_frame_is_ignored(harness):
+    h = harness()
+    h.send_goal()
+    h.current_pub.publish(h.pose((0.42, 0.0, 0.35, 0.0), frame_id='camera_optical_frame'))
+    h.spin_for(0.2)
+    assert h.errors == [] and h.cmds == []
+
+
+def test_bad_parameters_are_rejected(harness):
+    h = harness()
+    bad = [Parameter('gains', value=[1.0, -1.0, 1.0, 1.0]),
+           Parameter('max_speed', value=[0.1, 0.1, 0.1]),
+           Parameter('input_timeout', value=0.0),
+           Parameter('watchdog_rate', value=-1.0),
+           Parameter('frame_id', value=''),
+           Parameter('start_enabled', value=True)]  # read-only
+    for param in bad:
+        result = h.node.set_parameters([param])[0]
+        assert not result.successful and param.name in result.reason
+    # the same check over the ROS service, and a good value is applied to the controller
+    negative = Parameter('tolerances', value=[0.001, 0.001, 0.001, -0.1])
+    reply = h.call(h.params_client,
+                   SetParameters.Request(parameters=[negative.to_parameter_msg()]))
+    assert not reply.results[0].successful
+    assert h.node.set_parameters([Parameter('gains', value=[1.0, 1.0, 1.0, 0.5])])[0].successful
+    assert h.node._controller.config.gains == (1.0, 1.0, 1.0, 0.5)
+
+
+def test_invalid_startup_parameter_raises(ros_context):
+    with pytest.raises(ValueError, match='max_speed'):
+        ServoControllerNode(context=ros_context, parameter_overrides=[
+            Parameter('max_speed', value=[0.1, 0.1, -0.1, 0.6])])
+
+
+def test_command_is_stamped_with_the_node_clock(harness):
+    h = harness(use_sim_time=True)
+    clock_pub = h.probe.create_publisher(Clock, '/clock', 10)
+    msg = Clock()
+    msg.clock.sec = 1234
+    h.spin_until(lambda: clock_pub.get_subscription_count() > 0)
+    clock_pub.publish(msg)
+    h.spin_until(lambda: h.node.get_clock().now().nanoseconds == 1234 * 10**9)
+    h.send_goal()
+    h.send_current((0.42, 0.0, 0.35, 0.0), stamp_sec=99)
+    h.spin_until(lambda: h.cmds)
+    assert h.cmds[-1].header.stamp.sec == 1234
+    assert h.errors[-1].header.stamp.sec == 99
