@@ -15,7 +15,7 @@ from matplotlib.figure import Figure
 from tqdm import tqdm
 
 from cnn_ibvs_ros.msg_conversions import pose_stamped_to_pose4, twist_stamped_to_twist4
-from cnn_ibvs_ros.pose import pose_error, wrap_angle
+from cnn_ibvs_ros.pose import DISPLAY_SCALE, pose_error, wrap_angle
 
 ERROR_TOPIC = 'servo/error'
 CMD_TOPIC = 'cmd_twist'
@@ -30,8 +30,6 @@ STAMP_MATCH_NS = 1_000_000
 
 _DOF_UNITS = (('x', 'mm'), ('y', 'mm'), ('z', 'mm'), ('Rz', 'deg'))
 _PAPER_FIGS = (8, 9, 10, 11)
-# Display scale per DOF: m -> mm, rad -> deg.
-_SCALE = np.array([1e3, 1e3, 1e3, 180.0 / math.pi])
 
 
 class BagContentError(ValueError):
@@ -229,7 +227,7 @@ def _interpolate(gt_t, gt_error, times):
 
 
 def _final_summary(series):
-    final = series.error[-1] * _SCALE
+    final = series.error[-1] * DISPLAY_SCALE
     text = ', '.join(f'{dof}={v:+.1f} {unit}' for (dof, unit), v in zip(_DOF_UNITS, final))
     steps = len(series.error)
     conv = (f'converged at {series.converged_t:.2f} s' if series.converged_t is not None
@@ -245,7 +243,7 @@ def plot_servo_run(series, path, title=None):
     path = Path(path)
     steps = np.arange(len(series.error))
     has_gt = series.gt_step_error is not None
-    gt_steps = series.gt_step_error * _SCALE if has_gt else None
+    gt_steps = series.gt_step_error * DISPLAY_SCALE if has_gt else None
     span = np.concatenate([series.error_t, series.cmd_t,
                            [] if series.converged_t is None else [series.converged_t]])
     t_lo, t_hi = min(0.0, span.min()), max(span.max(), 1e-3)
@@ -257,13 +255,13 @@ def plot_servo_run(series, path, title=None):
     for k, (dof, unit) in enumerate(_DOF_UNITS):
         ax_step, ax_time = axes[k]
         name, label = f'{dof} error', f'{dof} error [{unit}]'
-        values = series.error[:, k] * _SCALE[k]
+        values = series.error[:, k] * DISPLAY_SCALE[k]
         ax_step.plot(steps, values, 'o-', ms=3, color='C0', label='estimate (servo/error)')
         ax_time.plot(series.error_t, values, '-', color='C0', label='estimate (servo/error)')
         if has_gt:
             ax_step.plot(steps, gt_steps[:, k], 's--', ms=2, color='C3', label='ground truth')
         if len(series.gt_t):
-            ax_time.plot(series.gt_t, series.gt_error[:, k] * _SCALE[k], '--', color='C3',
+            ax_time.plot(series.gt_t, series.gt_error[:, k] * DISPLAY_SCALE[k], '--', color='C3',
                          label='ground truth')
         ax_step.set_title(f'{name} vs step (cf. paper Fig. {_PAPER_FIGS[k]})')
         ax_time.set_title(f'{name} vs time')

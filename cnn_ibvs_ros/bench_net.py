@@ -77,13 +77,16 @@ def bench_preset(preset, device, runs=100, warmup=10, train_iters=5, seed=0):
     return result
 
 
+def _p50_p99(timing):
+    return f'{timing["p50_ms"]:.2f} / {timing["p99_ms"]:.2f}'
+
+
 def format_table(results, threads):
     """Side-by-side text table of :func:`bench_preset` results."""
     rows = [('input (W x H)', lambda r: '{}x{}'.format(*r['input_size'])),
             ('parameters (M)', lambda r: f'{r["parameters"] / 1e6:.2f}'),
-            ('net p50 / p99 (ms)', lambda r: f'{r["net"]["p50_ms"]:.2f} / {r["net"]["p99_ms"]:.2f}'),
-            ('predict_one p50 / p99 (ms)',
-             lambda r: f'{r["predict"]["p50_ms"]:.2f} / {r["predict"]["p99_ms"]:.2f}'),
+            ('net p50 / p99 (ms)', lambda r: _p50_p99(r['net'])),
+            ('predict_one p50 / p99 (ms)', lambda r: _p50_p99(r['predict'])),
             ('train (images/s)', lambda r: f'{r["train"]["images_per_s"]:.1f} '
                                            f'(batch {r["train"]["batch_size"]})')]
     width = 28
@@ -93,15 +96,18 @@ def format_table(results, threads):
         lines.append(f'{label:<{width}}' + ''.join(f'{cell(r):>22}' for r in results))
     if len(results) == 2:
         ratio = results[1]['net']['p50_ms'] / results[0]['net']['p50_ms']
-        lines.append(f'{results[0]["preset"]} net latency = 1/{ratio:.1f} of {results[1]["preset"]}')
+        lines.append(f'{results[0]["preset"]} net latency = 1/{ratio:.1f} of '
+                     f'{results[1]["preset"]}')
     return '\n'.join(lines)
 
 
 def add_arguments(parser):
-    parser.add_argument('--presets', nargs='+', choices=sorted(PRESETS), default=['default', 'paper'],
+    parser.add_argument('--presets', nargs='+', choices=sorted(PRESETS),
+                        default=['default', 'paper'],
                         help='presets to compare (default: default paper)')
     parser.add_argument('--runs', type=int, default=100, help='timed runs (default: %(default)s)')
-    parser.add_argument('--warmup', type=int, default=10, help='untimed runs first (default: %(default)s)')
+    parser.add_argument('--warmup', type=int, default=10,
+                        help='untimed runs first (default: %(default)s)')
     parser.add_argument('--train-iters', type=int, default=5,
                         help='timed training steps per preset (default: %(default)s)')
     parser.add_argument('--device', default='cpu', help='cpu, cuda or auto (default: cpu)')
@@ -121,7 +127,8 @@ def run(args):
                for p in args.presets]
     threads = torch.get_num_threads()
     if args.json:
-        print(json.dumps({'device': str(device), 'threads': threads, 'results': results}, indent=2))
+        report = {'device': str(device), 'threads': threads, 'results': results}
+        print(json.dumps(report, indent=2))
     else:
         print(format_table(results, threads))
     return 0

@@ -128,7 +128,8 @@ def load_checkpoint(path, device='cpu'):
         stream = PoseNet(payload['config'], preset=preset)
         normalizer = PoseNormalizer.from_dict(payload['normalization'])
     except (KeyError, TypeError, ValueError) as exc:
-        raise CheckpointError(f'{path}: invalid network config or normalisation: {exc!r}') from None
+        raise CheckpointError(
+            f'{path}: invalid network config or normalisation: {exc!r}') from None
     if list(stream.input_size) != list(payload['input_size']):
         raise CheckpointError(f'{path}: input_size {payload["input_size"]} does not match the '
                               f'network config {list(stream.input_size)}')

@@ -34,7 +34,7 @@ MAX_PLACE_ATTEMPTS = 100
 class CollectSpec:
     """What to render; see config/dataset.yaml for the meaning of each field."""
 
-    samples: int = 4000
+    samples: int = 5000
     seed: int = 0
     standoff_m: tuple = (0.23, 0.42)
     x_offset_m: float = 0.05
@@ -67,7 +67,8 @@ class CollectSpec:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(values) - known
         if unknown:
-            raise ValueError(f'unknown dataset setting(s) {sorted(unknown)}; known: {sorted(known)}')
+            raise ValueError(f'unknown dataset setting(s) {sorted(unknown)}; '
+                             f'known: {sorted(known)}')
         values = dict(values)
         if 'standoff_m' in values:
             values['standoff_m'] = tuple(float(v) for v in values['standoff_m'])
@@ -276,17 +277,17 @@ def collect(out, spec, workers=1, progress=True):
         if (out / ds.METADATA_FILE).is_file():
             if _comparable(ds.read_metadata(out / ds.METADATA_FILE)) == _comparable(metadata):
                 return out
-        raise ds.DatasetError(f'{out}: already exists with other contents; choose another --out '
-                           f'or delete it')
-    if partial.exists():
+        raise ds.DatasetError(f'{out}: already exists with other contents; choose another '
+                              f'--out or delete it')
+    if (partial / ds.METADATA_FILE).is_file():
         existing = _comparable(ds.read_metadata(partial / ds.METADATA_FILE))
         differ = _differences(existing, _comparable(metadata))
         if differ:
             raise ds.DatasetError(f'{partial}: an unfinished dataset with different settings '
-                               f'({", ".join(differ)} differ); re-run with its settings '
-                               f'(see its metadata.json) or delete it')
-    else:
-        (partial / ds.IMAGES_DIR).mkdir(parents=True)
+                                  f'({", ".join(differ)} differ); re-run with its settings '
+                                  f'(see its metadata.json) or delete it')
+    else:   # new, or killed before its metadata was written
+        (partial / ds.IMAGES_DIR).mkdir(parents=True, exist_ok=True)
         ds.write_metadata(partial / ds.METADATA_FILE, metadata)
     done = _read_done(partial)
     todo = [i for i in range(spec.samples) if i not in done]
@@ -331,7 +332,7 @@ def add_arguments(parser):
     parser.add_argument('--randomize', action=argparse.BooleanOptionalAction, default=None,
                         help='domain randomisation: random light/colours + sensor noise per image')
     parser.add_argument('--noise-std', type=float,
-                        help='sensor noise std in grey levels with --randomize (config: noise_std)')
+                        help='sensor noise std, grey levels, with --randomize (config: noise_std)')
     parser.add_argument('--width', type=int, help='image width in pixels (config: sim.width)')
     parser.add_argument('--height', type=int, help='image height in pixels (config: sim.height)')
     parser.add_argument('--workers', type=int, default=default_workers(),

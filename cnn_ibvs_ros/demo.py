@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rcl_interfaces.srv import GetParameters
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
@@ -26,10 +27,10 @@ from std_srvs.srv import SetBool, Trigger
 from cnn_ibvs_ros.bag_plot import ServoSeries, plot_servo_run
 from cnn_ibvs_ros.msg_conversions import (pose4_to_pose_stamped, pose_stamped_to_pose4,
                                           twist_stamped_to_twist4)
-from cnn_ibvs_ros.pose import pose_error
+from cnn_ibvs_ros.pose import pose_error, to_display_units
 from cnn_ibvs_ros.processes import NodeGroup
 from cnn_ibvs_ros.sim import MH5Sim, SimConfig
-from cnn_ibvs_ros.trials import TrialResult, draw_trials, format_table, results_json
+from cnn_ibvs_ros.trials import TrialRanges, TrialResult, draw_trials, format_table, results_json
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -58,6 +59,8 @@ class DemoDriver(Node):
         self.teleport_pub = self.create_publisher(PoseStamped, 'mh5_sim/teleport', 10)
         self.capture = self.create_client(Trigger, 'pose_estimator/capture_goal')
         self.enable = self.create_client(SetBool, 'servo_controller/enable')
+        self.controller_params = self.create_client(GetParameters, 'servo_controller/get_parameters')
+        self.tolerances = None
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
 
@@ -129,9 +132,21 @@ class DemoDriver(Node):
             self.wait_frames(1)           # e.g. the estimator has not seen a frame yet
         self.spin_until(lambda: self.goal_estimates > before, timeout, 'pose_estimate/goal')
 
+    def read_tolerances(self):
+        """The controller's convergence tolerances (its ``tolerances`` parameter)."""
+        reply = self.call(self.controller_params, GetParameters.Request(names=['tolerances']))
+        self.tolerances = np.array(reply.values[0].double_array_value)
+
+    def steps_to_tolerance(self):
+        """Control updates until |e| entered the tolerances for good (the paper's 'steps')."""
+        outside = [i for i, (_, e) in enumerate(self.errors) if np.any(np.abs(e) >= self.tolerances)]
+        return outside[-1] + 1 if outside else 0
+
     # -- a trial -------------------------------------------------------------------------
     def run_trial(self, trial, timeout, check=None):
         """Goal image at ``trial.goal``, start at ``trial.start``, servo; a TrialResult."""
+        if self.tolerances is None:
+            self.read_tolerances()
         self.set_enabled(False)
         self.teleport(trial.goal)
         goal_truth = self.truth[1].copy()
@@ -151,7 +166,7 @@ class DemoDriver(Node):
             self.spin_until(converged, timeout, 'servo/converged', check)
         except TimeoutError as exc:
             reason = str(exc)
-        steps = len(self.errors)
+        steps = self.steps_to_tolerance() if not reason else len(self.errors)
         t_end = self.truth[0]
         final_est = self.errors[-1][1] if self.errors else np.full(4, np.nan)
         final_true = pose_error(self.truth[1], goal_truth)
@@ -188,6 +203,13 @@ def add_arguments(parser):
     parser.add_argument('--bag', action='store_true', help='record the run as a rosbag2 (MCAP) bag in --out')
     parser.add_argument('--no-plots', action='store_true', help='do not write per-trial plots')
     parser.add_argument('--json', action='store_true', help='print the results as JSON instead of the table')
+    defaults = TrialRanges()
+    parser.add_argument('--offset-xy', type=float, default=defaults.start_xy,
+                        help=f'max |start - goal| in x and y, m (default {defaults.start_xy})')
+    parser.add_argument('--offset-z', type=float, default=defaults.start_z,
+                        help=f'max |start - goal| in z, m (default {defaults.start_z})')
+    parser.add_argument('--offset-rz-deg', type=float, default=math.degrees(defaults.start_rz),
+                        help=f'max |start - goal| in Rz, deg (default {math.degrees(defaults.start_rz):g})')
 
 
 def _block_scene():
@@ -200,10 +222,20 @@ def run(args):
     if args.trials < 1:
         print('cnn_ibvs demo: --trials must be >= 1', file=sys.stderr)
         return 2
+    try:
+        return _run(args)
+    except (RuntimeError, TimeoutError, OSError) as exc:
+        print(f'cnn_ibvs demo: error: {exc}', file=sys.stderr)
+        return 1
+
+
+def _run(args):
     out = args.out or Path('runs') / datetime.now().strftime('demo-%Y%m%d-%H%M%S')
     out.mkdir(parents=True, exist_ok=True)
     block_xy, top_z = _block_scene()
-    trials = draw_trials(args.trials, args.seed, block_xy, top_z)
+    ranges = TrialRanges(start_xy=args.offset_xy, start_z=args.offset_z,
+                         start_rz=math.radians(args.offset_rz_deg))
+    trials = draw_trials(args.trials, args.seed, block_xy, top_z, ranges)
     params = {'pose_estimator': {'use_sim_time': True, 'model_path': args.model},
               'servo_controller': {'use_sim_time': True}}
     log = (lambda *a: None) if args.json else (lambda *a: print(*a, flush=True))
@@ -224,15 +256,19 @@ def run(args):
                 results.append(result)
                 log(f'  trial {trial.index}: {"converged" if result.converged else "FAILED"} in '
                     f'{result.steps} steps, {result.seconds:.2f} s; final TRUE error '
-                    + ', '.join(f'{v:+.2f}' for v in np.asarray(result.final_true_error)
-                                * [1e3, 1e3, 1e3, 180 / math.pi]) + ' (mm, mm, mm, deg)')
+                    + ', '.join(f'{v:+.2f}' for v in to_display_units(result.final_true_error))
+                    + ' (mm, mm, mm, deg)')
                 if not args.no_plots and len(result.steps_series['error']):
                     plot_servo_run(ServoSeries(**result.steps_series), out / f'trial_{trial.index:03d}.png')
+        except (KeyboardInterrupt, ExternalShutdownException):
+            log(f'interrupted after {len(results)} trial(s); reporting those')
         finally:
             if recorder:
                 recorder.stop()
             driver.destroy_node()
             rclpy.try_shutdown()
+    if not results:
+        return 1
     report = results_json(results)
     (out / 'results.json').write_text(report)
     print(report if args.json else format_table(results))

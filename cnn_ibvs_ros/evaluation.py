@@ -7,7 +7,6 @@ the absolute error per DOF in mm / deg beside the paper's MAE, saves a predicted
 and, with ``--json``, prints the figures as JSON instead of the table.
 """
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -17,17 +16,12 @@ from cnn_ibvs_ros import dataset_collect
 from cnn_ibvs_ros.checkpoint import CheckpointError, load_estimator
 from cnn_ibvs_ros.dataset import Dataset, DatasetError
 from cnn_ibvs_ros.network import resize_images
-from cnn_ibvs_ros.pose import DOF_NAMES, pose_error
+from cnn_ibvs_ros.pose import DOF_NAMES, pose_error, to_display_units
 
 PAPER_MAE = {'x': 3.72, 'y': 3.58, 'z': 4.02, 'rz': 3.02}   # mm, mm, mm, deg (paper sec. 4.1)
 UNITS = {'x': 'mm', 'y': 'mm', 'z': 'mm', 'rz': 'deg'}
 DEFAULT_SEED = 1000
 DEFAULT_SAMPLES = 500
-
-
-def to_display_units(values):
-    """(..., 4) values in m / rad -> mm for x, y, z and degrees for rz."""
-    return np.asarray(values, dtype=float) * np.array([1e3, 1e3, 1e3, 180.0 / math.pi])
 
 
 def error_stats(predicted, true):
@@ -176,8 +170,9 @@ def run(args):
     source = result['source']
     where = (f'dataset {source["dataset"]}' if 'dataset' in source
              else f'fresh renders, seed {source["seed"]}')
-    print(f'model {result["model"]} (preset {result["preset"]}, input '
-          f'{result["input_size"][0]}x{result["input_size"][1]}): {source["samples"]} images, {where}')
+    width, height = result['input_size']
+    print(f'model {result["model"]} (preset {result["preset"]}, input {width}x{height}): '
+          f'{source["samples"]} images, {where}')
     print(format_table(result['stats']))
     if result['plot']:
         print(f'plot {result["plot"]}')

@@ -8,8 +8,9 @@ them) so a checkpoint can store and rebuild it.  ``PRESETS`` holds the two confi
   224x224 input (the 4:3 camera image squeezed to a square, as the paper resized 480x360 to
   224x224), dropout 0.5, no batch norm.
 - ``default``: the same five-conv / three-FC structure, narrower, with batch norm and a
-  192x144 input that keeps the camera's 4:3 aspect; about 8x cheaper on a CPU.  Its dropout
-  is 0: on clean simulator images dropout (0.1) and augmentation cost about 40 % accuracy.
+  160x120 input that keeps the camera's 4:3 aspect; over 10x faster at batch 1 on a CPU.
+  Measured choices (equal CPU time, fresh renders): 160x120 beat 192x144 and 256x192 on all
+  four DOF; dropout 0.1 (with augmentation) left the MAE about 1.7x higher, so dropout is 0.
 
 ``preprocess`` is the one image path used by training, evaluation and the estimator.
 ``TwoStreamNet`` applies one shared ``PoseNet`` to goal and current image and ends in the
@@ -44,7 +45,7 @@ PRESETS = {
         'batch_norm': False,
     },
     'default': {
-        'input_size': [192, 144],
+        'input_size': [160, 120],
         'conv': [
             {'out': 32, 'kernel': 5, 'stride': 2, 'padding': 2, 'pool': [2, 2]},
             {'out': 64, 'kernel': 3, 'stride': 1, 'padding': 1, 'pool': [2, 2]},

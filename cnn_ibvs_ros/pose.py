@@ -8,12 +8,20 @@ import math
 import numpy as np
 
 DOF_NAMES = ('x', 'y', 'z', 'rz')
+DISPLAY_UNITS = ('mm', 'mm', 'mm', 'deg')
+# m -> mm for x, y, z and rad -> deg for Rz
+DISPLAY_SCALE = np.array([1e3, 1e3, 1e3, 180.0 / np.pi])
 
 
 def wrap_angle(angle):
     """Wrap an angle (scalar or array, radians) to (-pi, pi]."""
     wrapped = np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)
     return float(wrapped) if np.ndim(wrapped) == 0 else wrapped
+
+
+def to_display_units(values):
+    """(..., 4) poses or errors in m / rad -> mm for x, y, z and degrees for Rz."""
+    return np.asarray(values, dtype=float) * DISPLAY_SCALE
 
 
 def pose_error(current, goal):

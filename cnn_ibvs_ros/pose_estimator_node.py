@@ -12,19 +12,17 @@ runs torch and publishes.  A frame arriving while the worker is busy replaces th
 """
 import math
 import re
-import sys
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 
+from cnn_ibvs_ros.node_main import run_node
 from cnn_ibvs_ros.checkpoint import CheckpointError, load_estimator
 from cnn_ibvs_ros.image_conversion import ImageConversionError, image_msg_to_rgb, load_image_file
 from cnn_ibvs_ros.msg_conversions import pose4_to_pose_stamped
@@ -49,8 +47,10 @@ def _format_pose(pose):
 class PoseEstimatorNode(Node):
     """Thin wrapper around :func:`cnn_ibvs_ros.checkpoint.load_estimator`."""
 
+    NODE_NAME = 'pose_estimator'
+
     def __init__(self, **kwargs):
-        super().__init__('pose_estimator', **kwargs)
+        super().__init__(self.NODE_NAME, **kwargs)
         self._declare_parameters()
         device = self.get_parameter('device').value
         if not DEVICE_PATTERN.fullmatch(device):
@@ -109,7 +109,7 @@ class PoseEstimatorNode(Node):
             "checkpoint (.pt) to load; '' = the shipped model", string, read_only=True))
         self.declare_parameter('device', 'auto', desc(
             'torch device for inference', string, True, 'one of: ' + DEVICE_CHOICES))
-        self.declare_parameter('torch_threads', 0, desc(
+        self.declare_parameter('torch_threads', 1, desc(
             'CPU threads for torch on the worker; 0 = torch default', integer, True, '>= 0'))
         self.declare_parameter('goal_image_path', '', desc(
             "image file used as the goal; setting it (again) loads it; '' = none", string))
@@ -283,21 +283,5 @@ class PoseEstimatorNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    try:
-        node = PoseEstimatorNode()
-    except (CheckpointError, ValueError) as exc:
-        rclpy.logging.get_logger('pose_estimator').fatal(str(exc))
-        rclpy.try_shutdown()
-        return 1
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-
-
-if __name__ == '__main__':
-    sys.exit(main())
+    """Entry point of ``ros2 run cnn_ibvs_ros pose_estimator``."""
+    return run_node(PoseEstimatorNode, args, fatal=(CheckpointError, ValueError))

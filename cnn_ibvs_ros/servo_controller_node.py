@@ -14,20 +14,18 @@ local, on change) and ``/diagnostics``.  Service ``~/enable`` (std_srvs/SetBool)
 servoing on and off.
 """
 import math
-import sys
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 
+from cnn_ibvs_ros.node_main import run_node
 from cnn_ibvs_ros.msg_conversions import pose_stamped_to_pose4, twist4_to_twist_stamped
 from cnn_ibvs_ros.pose import DOF_NAMES
 from cnn_ibvs_ros.servo_law import ServoConfig, ServoController, ServoState, format_pose
@@ -87,8 +85,10 @@ def _check_parameters(values):
 class ServoControllerNode(Node):
     """Thin ROS wrapper: estimates in, ServoController.update, twist/error/state out."""
 
+    NODE_NAME = 'servo_controller'
+
     def __init__(self, **kwargs):
-        super().__init__('servo_controller', **kwargs)
+        super().__init__(self.NODE_NAME, **kwargs)
         for name, default, description in _parameter_table():
             self.declare_parameter(name, default, ParameterDescriptor(
                 description=description, read_only=name in READ_ONLY))
@@ -238,22 +238,4 @@ class ServoControllerNode(Node):
 
 def main(args=None):
     """Entry point of ``ros2 run cnn_ibvs_ros servo_controller``."""
-    rclpy.init(args=args)
-    try:
-        node = ServoControllerNode()
-    except (ValueError, InvalidParameterTypeException) as exc:  # bad parameter: say which
-        rclpy.logging.get_logger('servo_controller').fatal(str(exc))
-        rclpy.try_shutdown()
-        return 1
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())
+    return run_node(ServoControllerNode, args, fatal=(ValueError, InvalidParameterTypeException))

@@ -8,9 +8,7 @@ ground-truth camera pose.  The node itself runs on wall time; it owns the simula
 import math
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
@@ -20,6 +18,7 @@ from geometry_msgs.msg import PoseStamped, TwistStamped
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_srvs.srv import Trigger
 
+from cnn_ibvs_ros.node_main import run_node
 from cnn_ibvs_ros.image_conversion import rgb_to_image_msg
 from cnn_ibvs_ros.msg_conversions import (pose4_to_pose_stamped, pose_stamped_to_pose4,
                                           twist_stamped_to_twist4)
@@ -74,8 +73,10 @@ RUN_PARAMETERS = {
 class MH5SimNode(Node):
     """ROS 2 node wrapping :class:`MH5Sim`."""
 
+    NODE_NAME = 'mh5_sim'
+
     def __init__(self, **kwargs):
-        super().__init__('mh5_sim', **kwargs)
+        super().__init__(self.NODE_NAME, **kwargs)
         for name, (default, text) in SIM_PARAMETERS.items():
             self.declare_parameter(name, default, ParameterDescriptor(
                 description=text + ' (read at start-up)', read_only=True))
@@ -204,13 +205,5 @@ class MH5SimNode(Node):
 
 
 def main(args=None):
-    """Run the ``mh5_sim`` node."""
-    rclpy.init(args=args)
-    node = MH5SimNode()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    """Entry point of ``ros2 run cnn_ibvs_ros mh5_sim``."""
+    return run_node(MH5SimNode, args)

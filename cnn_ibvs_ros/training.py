@@ -10,7 +10,8 @@ lowest validation loss is kept.  Two recipes:
 - ``default``: AdamW (lr 3e-3 peak, weight decay 1e-4) with a OneCycle schedule, batch 32.
   ``--augment`` adds photometric jitter that leaves labels unchanged (brightness, contrast,
   colour gain, pixel noise; nothing geometric, since a shift or rotation of the image changes
-  the pose).  It is off by default: on clean simulator images it cost accuracy; use it with
+  the pose).  It is off by default: on clean simulator images, augmentation together with
+  dropout 0.1 left the validation MAE about 1.7x higher after the same 8 epochs.  Use it with
   ``collect --randomize`` datasets or for images that differ from the renders.
 
 Next to the checkpoint ``<out>`` it writes ``<out stem>.history.csv`` (per-epoch loss, validation
@@ -38,7 +39,7 @@ RECIPES = {
     'paper': {'optimizer': 'sgd', 'lr': 5e-4, 'momentum': 0.9, 'weight_decay': 1e-3,
               'batch_size': 20, 'epochs': 100, 'schedule': 'constant', 'augment': False},
     'default': {'optimizer': 'adamw', 'lr': 3e-3, 'momentum': 0.9, 'weight_decay': 1e-4,
-                'batch_size': 32, 'epochs': 60, 'schedule': 'onecycle', 'augment': False},
+                'batch_size': 32, 'epochs': 100, 'schedule': 'onecycle', 'augment': False},
 }
 VAL_FRACTION = 0.05
 
@@ -206,7 +207,8 @@ def train(dataset_dir, out, preset='default', samples=None, val=None, seed=0, de
     return {'checkpoint': str(out), 'history': str(history_path),
             'plot': str(plot_path) if plot else None, 'best_epoch': best['epoch'],
             'val_loss': best['val_loss'], 'val_stats': best['val_stats'],
-            'first_train_loss': history[0]['train_loss'], 'last_train_loss': history[-1]['train_loss'],
+            'first_train_loss': history[0]['train_loss'],
+            'last_train_loss': history[-1]['train_loss'],
             'seconds': round(time.monotonic() - start, 1), 'train_samples': len(train_idx),
             'val_samples': val_count, 'epochs': recipe['epochs']}
 
@@ -234,17 +236,19 @@ def add_arguments(parser):
                         help='network and recipe preset (default: %(default)s)')
     parser.add_argument('--samples', type=int, help='use the first N samples (default: all)')
     parser.add_argument('--val', type=int, help='held-out samples (default: 5%% of --samples)')
-    parser.add_argument('--epochs', type=int, help='epochs (recipe default: paper 100, default 60)')
+    parser.add_argument('--epochs', type=int, help='epochs (default: 100 for both recipes)')
     parser.add_argument('--batch-size', type=int, help='batch size (paper 20, default 32)')
     parser.add_argument('--lr', type=float, help='(peak) learning rate (paper 5e-4, default 3e-3)')
-    parser.add_argument('--weight-decay', type=float, help='weight decay (paper 1e-3, default 1e-4)')
+    parser.add_argument('--weight-decay', type=float,
+                        help='weight decay (paper 1e-3, default 1e-4)')
     parser.add_argument('--momentum', type=float, help='SGD momentum (paper recipe: 0.9)')
     parser.add_argument('--optimizer', choices=['sgd', 'adamw'], help='optimizer')
     parser.add_argument('--schedule', choices=['constant', 'cosine', 'onecycle'],
                         help='learning-rate schedule')
     parser.add_argument('--augment', action=argparse.BooleanOptionalAction, default=None,
-                        help='photometric augmentation (default: on for default, off for paper)')
-    parser.add_argument('--seed', type=int, default=0, help='seed of split, init, shuffling')
+                        help='label-preserving photometric augmentation (default: off)')
+    parser.add_argument('--seed', type=int, default=0,
+                        help='seed of split, init and shuffling (default: 0)')
     parser.add_argument('--device', default='auto', help='cpu, cuda or auto (default: auto)')
     parser.add_argument('--threads', type=int, help='torch.set_num_threads (default: torch\'s)')
     parser.add_argument('--no-plot', action='store_true', help='skip the loss-curve PNG')

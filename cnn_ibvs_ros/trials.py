@@ -10,11 +10,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from cnn_ibvs_ros.pose import pose_error
+from cnn_ibvs_ros.pose import pose_error, to_display_units
 
 DEG = math.pi / 180.0
-# Display scale per DOF: m -> mm, rad -> deg.
-DISPLAY = np.array([1e3, 1e3, 1e3, 1.0 / DEG])
 
 
 @dataclass
@@ -69,7 +67,8 @@ class TrialResult:
 
     index: int
     converged: bool
-    steps: int                   # control updates from enabling to convergence (or the end)
+    steps: int                   # control updates until |e| was within tolerance for good
+                                 # (the controller confirms over converge_cycles more)
     seconds: float               # simulated seconds from enabling to convergence (or the end)
     final_estimated_error: list  # last servo/error, e = r_c - r* as the network sees it
     final_true_error: list       # ground truth: camera pose minus goal pose
@@ -93,7 +92,7 @@ def summarize(results):
     if not results:
         return {'trials': 0}
     conv = [r for r in results if r.converged]
-    final = np.abs(np.array([r.final_true_error for r in results])) * DISPLAY
+    final = np.abs(to_display_units([r.final_true_error for r in results]))
     summary = {
         'trials': len(results),
         'converged': len(conv),
@@ -110,7 +109,7 @@ def summarize(results):
 
 
 def _fmt4(err):
-    e = np.asarray(err) * DISPLAY
+    e = to_display_units(err)
     return f'{e[0]:+7.2f} {e[1]:+7.2f} {e[2]:+7.2f} {e[3]:+6.2f}'
 
 

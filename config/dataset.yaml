@@ -2,7 +2,7 @@
 # Every key can be overridden by the command-line flag of the same name (see `cnn_ibvs collect -h`).
 # The camera looks straight down; each sample's pose is drawn uniformly from these ranges,
 # derived from (seed, sample index) only, so the result does not depend on the worker count.
-samples: 4000          # number of images
+samples: 5000          # number of images
 seed: 0                # base seed of the pose (and randomisation) draws
 standoff_m: [0.23, 0.42]   # camera z minus the block's top z (m)
 x_offset_m: 0.05       # |camera x - block centre x| <= this (m)

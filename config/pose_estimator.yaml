@@ -5,6 +5,8 @@
   ros__parameters:
     model_path: ''          # checkpoint (.pt); '' = the shipped model cnn_ibvs_ros/models/default.pt
     device: auto            # auto | cpu | cuda | cuda:N  (auto = cuda when available)
-    torch_threads: 0        # CPU threads for torch on the worker; 0 = torch's default
+    torch_threads: 1        # CPU threads for torch on the worker (0 = torch's default: all cores).
+                            # 1 is as fast for this small network and leaves the other cores to the
+                            # camera driver / simulator; more threads add latency spikes on a busy CPU.
     goal_image_path: ''     # PNG/JPEG used as the goal image; '' = no goal until one is given
     frame_id: base_link     # frame_id of pose_estimate/current and pose_estimate/goal

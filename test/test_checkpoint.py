@@ -9,7 +9,7 @@ from cnn_ibvs_ros import checkpoint
 from cnn_ibvs_ros.checkpoint import (DEFAULT_MODEL_PATH, CheckpointError, PoseEstimator,
                                      load_checkpoint, load_estimator, resolve_device,
                                      save_checkpoint)
-from cnn_ibvs_ros.network import TwoStreamNet, build_network, preprocess
+from cnn_ibvs_ros.network import PRESETS, TwoStreamNet, build_network, preprocess
 from cnn_ibvs_ros.normalization import PoseNormalizer
 
 torch.set_num_threads(1)
@@ -53,7 +53,7 @@ def test_round_trip_predicts_like_the_saved_network(saved):
 
 def test_estimator_exposes_input_size_device_and_metadata(saved):
     estimator = load_estimator(saved[0], device='auto')
-    assert estimator.input_size == (192, 144)
+    assert estimator.input_size == tuple(PRESETS['default']['input_size'])
     assert estimator.device.type in ('cpu', 'cuda')
     meta = estimator.metadata
     assert meta['preset'] == 'default' and meta['metadata'] == METADATA
@@ -66,7 +66,7 @@ def test_checkpoint_is_plain_enough_for_weights_only(saved):
     data = torch.load(saved[0], weights_only=True)
     assert data['format'] == checkpoint.FORMAT_NAME
     assert data['format_version'] == checkpoint.FORMAT_VERSION
-    assert data['input_size'] == [192, 144]
+    assert data['input_size'] == PRESETS['default']['input_size']
     assert all(isinstance(v, torch.Tensor) for v in data['state_dict'].values())
 
 

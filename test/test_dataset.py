@@ -34,7 +34,8 @@ def test_written_dataset_reads_back_with_documented_layout(small):
     assert data.files == [f'images/{i:06d}.png' for i in range(6)]
     assert data.image(0).shape == (48, 64, 3) and data.image(0).dtype == np.uint8
     text = (small / 'labels.csv').read_text().splitlines()
-    assert text[0].startswith('#') and any('metres' in line for line in text if line.startswith('#'))
+    comments = [line for line in text if line.startswith('#')]
+    assert text[0] == comments[0] and any('metres' in line for line in comments)
     assert 'index,file,x,y,z,rz' in text
     meta = json.loads((small / 'metadata.json').read_text())
     assert meta['spec']['seed'] == 3 and meta['spec']['randomize'] is False

@@ -18,6 +18,10 @@ torch.set_num_threads(1)
 RANGES = {'x': (0.35, 0.45), 'y': (-0.05, 0.05), 'z': (0.292, 0.482), 'rz': (-0.61, 0.61)}
 
 
+def count_parameters(net):
+    return sum(p.numel() for p in net.parameters())
+
+
 def count_layers(net, kind):
     return sum(isinstance(m, kind) for m in net.modules())
 
@@ -48,7 +52,7 @@ def test_paper_preset_is_alexnet_sized():
 def test_default_preset_uses_batch_norm_and_is_much_smaller():
     small, paper = build_network('default'), build_network('paper')
     assert count_layers(small, nn.BatchNorm2d) == 5
-    assert sum(p.numel() for p in small.parameters()) < sum(p.numel() for p in paper.parameters()) / 10
+    assert count_parameters(small) < count_parameters(paper) / 10
 
 
 def test_unknown_preset_and_too_small_input_are_refused():
@@ -118,7 +122,7 @@ def test_two_stream_shares_one_network_and_identical_images_give_zero_error():
     stream = build_network('default').eval()
     model = TwoStreamNet(stream, PoseNormalizer(RANGES)).eval()
     assert count_layers(model, PoseNet) == 1 and model.stream is stream
-    assert sum(p.numel() for p in model.parameters()) == sum(p.numel() for p in stream.parameters())
+    assert count_parameters(model) == count_parameters(stream)
     images = preprocess(np.random.default_rng(2).integers(0, 256, (2, 144, 192, 3), np.uint8),
                         stream.input_size)
     with torch.no_grad():
@@ -180,5 +184,6 @@ def test_bench_net_prints_json_figures(capsys):
     report = json.loads(capsys.readouterr().out)
     figures = report['results'][0]
     assert figures['preset'] == 'default'
-    assert figures['net']['p50_ms'] > 0 and figures['predict']['p99_ms'] >= figures['predict']['p50_ms']
+    assert figures['net']['p50_ms'] > 0
+    assert figures['predict']['p99_ms'] >= figures['predict']['p50_ms']
     assert figures['train']['images_per_s'] > 0

@@ -43,8 +43,11 @@
     <texture name="floor" type="2d" builtin="checker" rgb1="0.32 0.30 0.28" rgb2="0.26 0.25 0.24"
              width="256" height="256"/>
     <material name="floor" texture="floor" texrepeat="8 8"/>
-    <!-- platform and block close in colour: the paper's hard case -->
-    <material name="platform" rgba="0.50 0.51 0.53 1" specular="0.15" shininess="0.2"/>
+    <!-- platform and block close in colour: the paper's hard case. The platform's surface has
+         low-contrast blotches and brushing streaks (tools/make_platform_texture.py), spanning
+         its top once (no repeat, so no aliasing of positions). -->
+    <texture name="platform" type="2d" file="platform_texture.png"/>
+    <material name="platform" texture="platform" texrepeat="1 1" specular="0.15" shininess="0.2"/>
     <material name="metal" rgba="0.58 0.58 0.60 1" specular="0.7" shininess="0.7"/>
     <material name="camera" rgba="0.1 0.1 0.1 1"/>
   </asset>
