@@ -4,8 +4,10 @@ Starts the three nodes as processes, takes a goal at the home pose and enables t
 controller, then listens from this (fourth) process.  The estimator stamps each estimate
 with its image's stamp and the controller stamps ``servo/error`` (published with each
 ``cmd_twist``) with the estimate's, so the same stamp ties an image to its estimate and its
-command.  Latency = wall-clock arrival of the estimate (or the command) here minus arrival
-of the image here: both legs cross DDS once, so the image's own transport is left out.
+command.  Latency = wall-clock arrival here of the estimate (or the command) minus arrival
+here of the frame's ``camera/camera_info``, which the simulator publishes right after the
+image with the same stamp: so the figure includes the image's transport to the estimator,
+decoding, inference and the controller, but not this probe decoding 0.5 MB images itself.
 A frame is dropped when the simulator published it (ground truth, reliable) and no estimate
 with its stamp came.
 """
@@ -18,7 +20,7 @@ from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CameraInfo
 from std_srvs.srv import SetBool, Trigger
 
 from cnn_ibvs_ros.processes import NodeGroup
@@ -36,7 +38,7 @@ class LatencyProbe(Node):
         self.arrivals = {'image': {}, 'estimate': {}, 'command': {}, 'truth': {}}
         self.recording = False
         for kind, msg_type, topic, qos in (
-                ('image', Image, 'camera/image_raw', qos_profile_sensor_data),
+                ('image', CameraInfo, 'camera/camera_info', qos_profile_sensor_data),
                 ('estimate', PoseStamped, 'pose_estimate/current', 10),
                 ('command', TwistStamped, 'servo/error', 10),
                 ('truth', PoseStamped, 'ground_truth/camera_pose', 10)):

@@ -8,6 +8,7 @@ stack would: teleport the arm to a goal pose, take the goal image with
 the simulator's ground truth.  Prints a table per trial, writes error-curve plots, optionally
 records a bag; exit status 1 if any trial fails to converge.
 """
+import argparse
 import math
 import sys
 import time
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+import yaml
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rcl_interfaces.srv import GetParameters
@@ -191,6 +193,15 @@ class DemoDriver(Node):
                 'gt_t': gt_t, 'gt_error': gt_error, 'title': f'trial {index}'}
 
 
+def _override(text):
+    """'node.param=value' -> (node, param, value), value parsed as YAML."""
+    key, sep, value = text.partition('=')
+    node, dot, param = key.partition('.')
+    if not (sep and dot and node and param):
+        raise argparse.ArgumentTypeError(f'expected NODE.PARAM=VALUE, got {text!r}')
+    return node, param, yaml.safe_load(value)
+
+
 def add_arguments(parser):
     """Options of ``cnn_ibvs demo``."""
     parser.add_argument('--trials', type=int, default=5, help='number of random starts (default 5)')
@@ -203,6 +214,9 @@ def add_arguments(parser):
     parser.add_argument('--bag', action='store_true', help='record the run as a rosbag2 (MCAP) bag in --out')
     parser.add_argument('--no-plots', action='store_true', help='do not write per-trial plots')
     parser.add_argument('--json', action='store_true', help='print the results as JSON instead of the table')
+    parser.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
+                        type=_override, help='override a node parameter, e.g. '
+                        "--set 'servo_controller.gains=[10.0, 10.0, 10.0, 10.0]' (repeatable)")
     defaults = TrialRanges()
     parser.add_argument('--offset-xy', type=float, default=defaults.start_xy,
                         help=f'max |start - goal| in x and y, m (default {defaults.start_xy})')
@@ -238,6 +252,8 @@ def _run(args):
     trials = draw_trials(args.trials, args.seed, block_xy, top_z, ranges)
     params = {'pose_estimator': {'use_sim_time': True, 'model_path': args.model},
               'servo_controller': {'use_sim_time': True}}
+    for node, param, value in args.set:
+        params.setdefault(node, {})[param] = value
     log = (lambda *a: None) if args.json else (lambda *a: print(*a, flush=True))
     log(f'cnn_ibvs demo: {args.trials} trial(s), seed {args.seed}; node logs and plots in {out}/')
     results = []

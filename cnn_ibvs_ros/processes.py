@@ -4,6 +4,7 @@ The ROS-free counterpart of ``launch/servo.launch.py`` for machines without ``ro
 each node runs in its own Python process with ``--ros-args``, its ``config/<node>.yaml`` and
 any overrides, so the processes talk over DDS exactly as under launch.
 """
+import json
 import os
 import signal
 import subprocess
@@ -38,11 +39,14 @@ def config_dir():
 
 
 def _ros_value(value):
+    """A Python value as the YAML text of a ``-p name:=value`` argument."""
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, (list, tuple)):
         return '[' + ','.join(_ros_value(v) for v in value) + ']'
-    return str(value)
+    if isinstance(value, str):
+        return json.dumps(value)        # quoted: '' stays a string, '1.0' stays text
+    return repr(value)
 
 
 class NodeProcess:
