@@ -5,6 +5,7 @@ frames/s at the configured resolution, the node's per-frame cycle (one camera pe
 physics plus one frame), and where a frame's time goes (shadow pass, MSAA).
 """
 import json
+import os
 import time
 
 import mujoco
@@ -75,6 +76,7 @@ def measure(width=480, height=360, frames=100, physics_seconds=5.0, camera_rate=
         'node_cycle_ms': cycle_ms,
         'node_cycle_fps': 1000.0 / cycle_ms,
         'camera_rate_hz': camera_rate,
+        'mesa_threads': os.environ.get('LP_NUM_THREADS', f'default ({os.cpu_count()} cores)'),
     }
 
 
@@ -92,7 +94,7 @@ def run(args):
     if args.json:
         print(json.dumps(figures, indent=2))
         return 0
-    print(f"simulator at {figures['resolution']}:")
+    print(f"simulator at {figures['resolution']} (Mesa llvmpipe threads: {figures['mesa_threads']}):")
     print(f"  physics + Cartesian control : {figures['physics_real_time_factor']:6.1f} x real time "
           f"({figures['physics_step_us']:.0f} us per 2 ms step)")
     print(f"  camera frame                : {figures['render_ms']:6.2f} ms  "

@@ -156,7 +156,7 @@ class DemoDriver(Node):
         self.teleport(trial.start)
         self.errors.clear()
         self.commands.clear()
-        self.truths.clear()
+        self.truths[:] = [self.truth]      # the start pose, at t = 0 of the plots
         enabled_at = time.monotonic()
         t_enable = self.truth[0]
         self.set_enabled(True)
@@ -173,6 +173,7 @@ class DemoDriver(Node):
         final_est = self.errors[-1][1] if self.errors else np.full(4, np.nan)
         final_true = pose_error(self.truth[1], goal_truth)
         series = self._series(goal_truth, t_enable, trial.index)
+        series['converged_t'] = None if reason else t_end - t_enable
         self.set_enabled(False)
         self.converged_msgs.clear()
         return TrialResult(trial.index, not reason, steps, t_end - t_enable, final_est.tolist(),

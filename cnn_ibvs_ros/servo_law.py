@@ -68,13 +68,16 @@ class ServoConfig:
     hysteresis: converged is kept while every |e_i| <= hysteresis * tolerances[i] (>= 1).
     input_timeout: a current estimate older than this (s, by arrival time) is stale (> 0).
 
-    Default gains: estimates at 30 Hz with about one frame of delay give the discrete loop
-    e[k+1] = e[k] - K e[k-1] with K = gain / 30; it is stable for K < 1 and free of overshoot
-    for K <= 0.25 (gain <= 7.5 1/s).  6 1/s (K = 0.2) leaves margin for extra latency.
+    Default gains, chosen by measurement (`cnn_ibvs demo`, README): with estimates at 30 Hz the
+    per-frame gain is K = gain / 30.  When image-to-command latency stays under a frame the loop
+    is e[k+1] = (1 - K) e[k]; a full frame of delay makes it e[k+1] = e[k] - K e[k-1] (stable for
+    K < 1, no overshoot for K <= 0.25).  10 1/s (K = 0.33) converged with no visible overshoot in
+    the closed loop on an idle 2-core machine and a mild one under load; lower it on a slower
+    loop (keep gain <= 0.25 * estimate rate for no overshoot with a frame of delay).
     """
 
-    gains: tuple = (6.0, 6.0, 6.0, 6.0)
-    max_speed: tuple = (0.1, 0.1, 0.1, 0.6)
+    gains: tuple = (10.0, 10.0, 10.0, 10.0)
+    max_speed: tuple = (0.25, 0.25, 0.25, 1.5)
     tolerances: tuple = (0.0005, 0.0005, 0.0005, math.radians(0.2))
     converge_cycles: int = 5
     hysteresis: float = 2.0

@@ -1,13 +1,14 @@
 # Parameters of the servo_controller node (cnn_ibvs_ros.servo_controller_node).
-# Vectors are ordered [x, y, z, rz]; lengths in m, angles in rad, write floats (6.0, not 6).
+# Vectors are ordered [x, y, z, rz]; lengths in m, angles in rad, write floats (10.0, not 10).
 /**/servo_controller:  # any namespace
   ros__parameters:
-    # P gains lambda in 1/s: v = -gain * e.  With 30 Hz estimates and about one frame of delay the
-    # per-frame gain gain/30 = 0.2 stays under 0.25, the non-oscillating limit (stable below 1).
-    # If estimates arrive at f Hz instead, keep gain <= 0.25 * f for no overshoot.
-    gains: [6.0, 6.0, 6.0, 6.0]
+    # P gains lambda in 1/s: v = -gain * e.  Chosen by measurement with `cnn_ibvs demo` (README):
+    # per-frame gain gain/30 = 0.33 at 30 Hz estimates.  On a slower loop (estimates at f Hz or a
+    # frame of extra latency) keep gain <= 0.25 * f for no overshoot.
+    gains: [10.0, 10.0, 10.0, 10.0]
     # Per-axis speed limits, m/s for x, y, z and rad/s for rz; each axis is clamped on its own.
-    max_speed: [0.1, 0.1, 0.1, 0.6]
+    # The simulator's own clamps; lower them for a real arm near parts (and in MoveIt Servo).
+    max_speed: [0.25, 0.25, 0.25, 1.5]
     # Convergence: every |e| under these (0.5 mm, 0.5 mm, 0.5 mm, 0.2 deg) for converge_cycles
     # consecutive estimates; left again only when some |e| exceeds hysteresis * tolerance.
     tolerances: [0.0005, 0.0005, 0.0005, 0.0034906585039886592]
