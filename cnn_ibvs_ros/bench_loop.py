@@ -14,7 +14,6 @@ with its stamp came.
 import json
 import time
 
-import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.executors import SingleThreadedExecutor
@@ -24,6 +23,7 @@ from sensor_msgs.msg import CameraInfo
 from std_srvs.srv import SetBool, Trigger
 
 from cnn_ibvs_ros.processes import NodeGroup
+from cnn_ibvs_ros.timing import latency_stats
 
 
 def _key(header):
@@ -53,14 +53,6 @@ class LatencyProbe(Node):
         return on_message
 
 
-def _percentiles(values_ms):
-    if not len(values_ms):
-        return {'p50_ms': None, 'p99_ms': None, 'max_ms': None, 'samples': 0}
-    v = np.asarray(values_ms)
-    return {'p50_ms': float(np.percentile(v, 50)), 'p99_ms': float(np.percentile(v, 99)),
-            'max_ms': float(v.max()), 'samples': int(v.size)}
-
-
 def latency_figures(arrivals):
     """Latency percentiles and drop counts from a probe's arrival tables."""
     images, estimates, commands = arrivals['image'], arrivals['estimate'], arrivals['command']
@@ -71,8 +63,8 @@ def latency_figures(arrivals):
         'frames_published': len(published),
         'frames_dropped': len(published - set(estimates)),
         'commands_missing': len(published - set(commands)),
-        'image_to_estimate': _percentiles(to_estimate),
-        'image_to_command': _percentiles(to_command),
+        'image_to_estimate': latency_stats(to_estimate),
+        'image_to_command': latency_stats(to_command),
     }
 
 

@@ -20,24 +20,12 @@ import torch
 from cnn_ibvs_ros.checkpoint import PoseEstimator, resolve_device
 from cnn_ibvs_ros.network import PRESETS, TwoStreamNet, build_network, preprocess
 from cnn_ibvs_ros.normalization import PoseNormalizer
+from cnn_ibvs_ros.timing import time_calls
 from cnn_ibvs_ros.training import RECIPES, make_optimizer, train_step
 
 # Timing does not depend on the normalisation ranges; any valid ones will do.
 BENCH_RANGES = {'x': (0.35, 0.45), 'y': (-0.05, 0.05), 'z': (0.29, 0.48), 'rz': (-0.6, 0.6)}
 CAMERA_SHAPE = (360, 480, 3)
-
-
-def _timed(fn, runs, warmup):
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(runs):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    times = np.array(times) * 1e3
-    return {'p50_ms': float(np.percentile(times, 50)), 'p99_ms': float(np.percentile(times, 99)),
-            'mean_ms': float(times.mean())}
 
 
 def bench_preset(preset, device, runs=100, warmup=10, train_iters=5, seed=0):
@@ -58,8 +46,8 @@ def bench_preset(preset, device, runs=100, warmup=10, train_iters=5, seed=0):
 
     result = {'preset': preset, 'input_size': list(network.input_size),
               'parameters': sum(p.numel() for p in network.parameters()),
-              'net': _timed(net_only, runs, warmup),
-              'predict': _timed(lambda: estimator.predict_one(camera_image), runs, warmup)}
+              'net': time_calls(net_only, runs, warmup),
+              'predict': time_calls(lambda: estimator.predict_one(camera_image), runs, warmup)}
 
     recipe = RECIPES[preset]
     batch = recipe['batch_size']

@@ -9,20 +9,13 @@ import os
 import time
 
 import mujoco
-import numpy as np
 
 from cnn_ibvs_ros.sim import CAMERA_NAME, MH5Sim, SimConfig
+from cnn_ibvs_ros.timing import time_calls
 
 
 def _median_ms(fn, repeats):
-    for _ in range(5):                             # warm-up (the first frames build GL state)
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return 1000.0 * float(np.median(times))
+    return time_calls(fn, repeats)['p50_ms']
 
 
 def _render_with_mujoco_default_quality(sim, frames):
