@@ -66,25 +66,39 @@ def heldout_spec(metadata, seed, samples, randomize=None, config=None):
 
 
 def plot_predictions(path, predicted, true, stats, title):
-    """Four panels of predicted vs true (x, y, z in mm, rz in deg) -> PNG."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    """Per DOF: predicted vs true (top) and the error vs true (bottom), mm / deg -> PNG.
+
+    The error row shows what the top row cannot at sub-millimetre accuracy: its size, and
+    whether it depends on where in the range the pose is.
+    """
+    from matplotlib.figure import Figure
     pred, gt = to_display_units(predicted), to_display_units(true)
-    fig, axes = plt.subplots(2, 2, figsize=(9, 8.5))
-    for i, (ax, name) in enumerate(zip(axes.flat, DOF_NAMES)):
+    err = to_display_units(pose_error(predicted, true))
+    fig = Figure(figsize=(16, 7.5))
+    axes = fig.subplots(2, 4)
+    for i, name in enumerate(DOF_NAMES):
+        unit = UNITS[name]
+        top, bottom = axes[0, i], axes[1, i]
         lo, hi = gt[:, i].min(), gt[:, i].max()
-        ax.plot([lo, hi], [lo, hi], color='0.6', lw=1, label='ideal')
-        ax.scatter(gt[:, i], pred[:, i], s=6, alpha=0.6, label='prediction')
-        ax.set(xlabel=f'true {name} ({UNITS[name]})', ylabel=f'predicted {name} ({UNITS[name]})',
-               title=f'{name}: MAE {stats[name]["mae"]:.2f} {UNITS[name]}, '
-                     f'p95 {stats[name]["p95"]:.2f} (paper MAE {PAPER_MAE[name]})')
-        ax.title.set_fontsize(9)
-        ax.legend(loc='upper left', fontsize=8)
+        top.plot([lo, hi], [lo, hi], color='0.6', lw=1, label='ideal')
+        top.scatter(gt[:, i], pred[:, i], s=6, alpha=0.6, label='prediction')
+        top.set(xlabel=f'true {name} ({unit})', ylabel=f'predicted {name} ({unit})',
+                title=f'{name}: MAE {stats[name]["mae"]:.2f} {unit}, p95 {stats[name]["p95"]:.2f} '
+                      f'(paper MAE {PAPER_MAE[name]})')
+        top.title.set_fontsize(9)
+        top.legend(loc='upper left', fontsize=8)
+        bottom.axhline(0.0, color='0.6', lw=1)
+        for sign in (-1, 1):
+            bottom.axhline(sign * PAPER_MAE[name], color='C3', lw=1, ls=':',
+                           label='paper MAE' if sign > 0 else None)
+        bottom.scatter(gt[:, i], err[:, i], s=6, alpha=0.6)
+        bottom.set(xlabel=f'true {name} ({unit})', ylabel=f'error {name} ({unit})')
+        bottom.legend(loc='upper right', fontsize=8)
+        for ax in (top, bottom):
+            ax.grid(alpha=0.3)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    fig.savefig(path, dpi=90)
 
 
 def format_table(stats):
