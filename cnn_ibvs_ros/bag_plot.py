@@ -25,6 +25,9 @@ CONVERGED_TOPIC = 'servo/converged'
 
 #: Bags with fewer messages to read are read without a progress bar.
 PROGRESS_MIN_MESSAGES = 20_000
+#: A pause in cmd_twist longer than this (s) is drawn as a gap (the controller is silent while
+#: disabled), not as a line across it.
+CMD_GAP_S = 0.25
 #: Stamps closer than this are the same camera frame (goal estimate vs ground truth).
 STAMP_MATCH_NS = 1_000_000
 
@@ -192,9 +195,14 @@ def _series_from_rows(rows, title):
 
     gt_t, gt_error, gt_step_error = _empty(), _empty4(), None
     goal = goal[np.isfinite(goal[:, 2:]).all(axis=1)]        # an all-NaN goal = "cleared"
-    goal_frame = _same_frame(gt[:, 1], goal[-1:, 1]) if len(goal) else [-1]
-    if goal_frame[0] >= 0:
-        gt_t, gt_error = seconds(gt[:, 0]), pose_error(gt[:, 2:], gt[goal_frame[0], 2:])
+    goal_frames = _same_frame(gt[:, 1], goal[:, 1])          # each goal's camera frame
+    goal_recv, goal_true = goal[goal_frames >= 0, 0], gt[goal_frames[goal_frames >= 0], 2:]
+    if len(goal_recv):
+        # every ground-truth sample against the goal in force when it arrived (a run may
+        # hold several goals, e.g. one per demo trial)
+        which = np.searchsorted(goal_recv, gt[:, 0], side='right') - 1
+        gt = gt[which >= 0]
+        gt_t, gt_error = seconds(gt[:, 0]), pose_error(gt[:, 2:], goal_true[which[which >= 0]])
         frames = _same_frame(gt[:, 1], error[:, 1])
         gt_step_error = np.where((frames >= 0)[:, None], gt_error[frames], np.nan)
     after = conv[(conv[:, 1] > 0.5) & (conv[:, 0] >= t0)]
@@ -235,6 +243,15 @@ def _final_summary(series):
     return f'{steps} steps, {conv}; final estimated error: {text}'
 
 
+def _break_gaps(t, values, gap=CMD_GAP_S):
+    """Insert NaN rows where commands pause longer than ``gap`` s, so no line bridges a pause."""
+    if len(t) < 2:
+        return t, values
+    cut = np.nonzero(np.diff(t) > gap)[0] + 1
+    return (np.insert(t, cut, np.nan),
+            np.insert(values, cut, np.full(values.shape[1], np.nan), axis=0))
+
+
 def plot_servo_run(series, path, title=None):
     """Draw errors vs step and time (paper Figs. 8-11) and the commands; save a PNG at ``path``.
 
@@ -269,9 +286,10 @@ def plot_servo_run(series, path, title=None):
         ax_step.set_ylabel(label)
         ax_time.set_ylabel(label)
     ax_lin, ax_ang = axes[4]
+    cmd_t, cmd = _break_gaps(series.cmd_t, series.cmd)
     for k, name in enumerate(('vx', 'vy', 'vz')):
-        ax_lin.plot(series.cmd_t, series.cmd[:, k] * 1e3, '-', color=f'C{k}', label=name)
-    ax_ang.plot(series.cmd_t, np.degrees(series.cmd[:, 3]), '-', color='C3', label='wz')
+        ax_lin.plot(cmd_t, cmd[:, k] * 1e3, '-', color=f'C{k}', label=name)
+    ax_ang.plot(cmd_t, np.degrees(cmd[:, 3]), '-', color='C3', label='wz')
     ax_lin.set_title('commanded linear velocity (cmd_twist)')
     ax_ang.set_title('commanded angular velocity (cmd_twist)')
     ax_lin.set_ylabel('velocity [mm/s]')
