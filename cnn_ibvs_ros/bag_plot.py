@@ -196,13 +196,13 @@ def _series_from_rows(rows, title):
     gt_t, gt_error, gt_step_error = _empty(), _empty4(), None
     goal = goal[np.isfinite(goal[:, 2:]).all(axis=1)]        # an all-NaN goal = "cleared"
     goal_frames = _same_frame(gt[:, 1], goal[:, 1])          # each goal's camera frame
-    goal_recv, goal_true = goal[goal_frames >= 0, 0], gt[goal_frames[goal_frames >= 0], 2:]
-    if len(goal_recv):
-        # every ground-truth sample against the goal in force when it arrived (a run may
-        # hold several goals, e.g. one per demo trial)
-        which = np.searchsorted(goal_recv, gt[:, 0], side='right') - 1
-        gt = gt[which >= 0]
-        gt_t, gt_error = seconds(gt[:, 0]), pose_error(gt[:, 2:], goal_true[which[which >= 0]])
+    goal_frames = goal_frames[goal_frames >= 0]
+    if len(goal_frames):
+        # each ground-truth sample against the goal taken last before it (a run may hold
+        # several goals, e.g. one per demo trial); samples before the first goal use the first
+        which = np.searchsorted(gt[goal_frames, 0], gt[:, 0], side='right') - 1
+        goal_true = gt[goal_frames[np.maximum(which, 0)], 2:]
+        gt_t, gt_error = seconds(gt[:, 0]), pose_error(gt[:, 2:], goal_true)
         frames = _same_frame(gt[:, 1], error[:, 1])
         gt_step_error = np.where((frames >= 0)[:, None], gt_error[frames], np.nan)
     after = conv[(conv[:, 1] > 0.5) & (conv[:, 0] >= t0)]

@@ -232,3 +232,13 @@ def test_adapted_qos_keeps_the_weakest_offer():
     mixed = adapted_qos([LATCHED, QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)])
     assert mixed.durability == DurabilityPolicy.VOLATILE
     assert mixed.reliability == ReliabilityPolicy.BEST_EFFORT
+
+
+def test_ground_truth_follows_each_new_goal():
+    """A run with two goals (two demo trials): each sample is compared with the latest goal."""
+    gt_rows = [(t * 10**8, t * 10**8, 0.40 + 0.01 * t, 0.0, 0.30, 0.0) for t in range(6)]
+    rows = {'error': [(t * 10**8 + 5, t * 10**8, 0.0, 0, 0, 0) for t in range(6)], 'cmd': [],
+            'gt': gt_rows, 'converged': [],
+            'goal': [(10**7, 0, 0, 0, 0, 0), (3 * 10**8 + 10**7, 3 * 10**8, 0, 0, 0, 0)]}
+    series = _series_from_rows(rows, title='t')
+    np.testing.assert_allclose(series.gt_error[:, 0], [0.0, 0.01, 0.02, 0.0, 0.01, 0.02], atol=1e-12)
