@@ -17,7 +17,7 @@ import time
 import numpy as np
 import torch
 
-from cnn_ibvs_ros.checkpoint import PoseEstimator, resolve_device
+from cnn_ibvs_ros.checkpoint import PoseEstimator, add_torch_arguments, apply_torch_arguments
 from cnn_ibvs_ros.network import PRESETS, TwoStreamNet, build_network, preprocess
 from cnn_ibvs_ros.normalization import PoseNormalizer
 from cnn_ibvs_ros.timing import time_calls
@@ -98,16 +98,13 @@ def add_arguments(parser):
                         help='untimed runs first (default: %(default)s)')
     parser.add_argument('--train-iters', type=int, default=5,
                         help='timed training steps per preset (default: %(default)s)')
-    parser.add_argument('--device', default='cpu', help='cpu, cuda or auto (default: cpu)')
-    parser.add_argument('--threads', type=int, help='torch.set_num_threads (default: torch\'s)')
+    add_torch_arguments(parser, device='cpu')
     parser.add_argument('--json', action='store_true', help='print the figures as JSON')
 
 
 def run(args):
-    if args.threads:
-        torch.set_num_threads(args.threads)
     try:
-        device = resolve_device(args.device)
+        device = apply_torch_arguments(args)
     except ValueError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 1

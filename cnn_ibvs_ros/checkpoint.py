@@ -54,6 +54,19 @@ def resolve_device(device='auto'):
     return resolved
 
 
+def add_torch_arguments(parser, device='auto'):
+    """The ``--device`` / ``--threads`` options shared by the torch commands."""
+    parser.add_argument('--device', default=device, help=f'cpu, cuda or auto (default: {device})')
+    parser.add_argument('--threads', type=int, help="torch.set_num_threads (default: torch's)")
+
+
+def apply_torch_arguments(args):
+    """Apply ``--threads``; return the torch.device of ``--device`` (ValueError if unusable)."""
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    return resolve_device(args.device)
+
+
 def save_checkpoint(path, network, normalizer, metadata=None):
     """Write ``network`` (a PoseNet) and ``normalizer`` to ``path`` atomically.
 

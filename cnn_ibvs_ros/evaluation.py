@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from cnn_ibvs_ros import dataset_collect
-from cnn_ibvs_ros.checkpoint import CheckpointError, load_estimator
+from cnn_ibvs_ros.checkpoint import (CheckpointError, add_torch_arguments, apply_torch_arguments,
+                                     load_estimator)
 from cnn_ibvs_ros.dataset import Dataset, DatasetError
 from cnn_ibvs_ros.network import resize_images
 from cnn_ibvs_ros.pose import DOF_NAMES, pose_error, to_display_units
@@ -128,7 +129,7 @@ def add_arguments(parser):
                         help='dataset YAML for models that do not record their dataset spec')
     parser.add_argument('--workers', type=int, default=dataset_collect.default_workers(),
                         help='render processes (default: %(default)s)')
-    parser.add_argument('--device', default='auto', help='cpu, cuda or auto (default: auto)')
+    add_torch_arguments(parser)
     parser.add_argument('--plot', type=Path, default=None,
                         help='predicted-vs-true PNG (default: ./<model name>_evaluation.png)')
     parser.add_argument('--no-plot', action='store_true', help='skip the plot')
@@ -137,7 +138,7 @@ def add_arguments(parser):
 
 def evaluate(args, progress=True):
     """Run an evaluation from parsed arguments -> result dict (see ``--json``)."""
-    estimator = load_estimator(args.model, args.device)
+    estimator = load_estimator(args.model, apply_torch_arguments(args))
     info = estimator.metadata
     if args.dataset is not None:
         data = Dataset(args.dataset)

@@ -28,7 +28,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from cnn_ibvs_ros.checkpoint import PoseEstimator, resolve_device, save_checkpoint
+from cnn_ibvs_ros.checkpoint import (PoseEstimator, add_torch_arguments, apply_torch_arguments,
+                                     resolve_device, save_checkpoint)
 from cnn_ibvs_ros.dataset import Dataset, DatasetError
 from cnn_ibvs_ros.evaluation import UNITS, error_stats, format_mae, predict_in_batches
 from cnn_ibvs_ros.network import PRESETS, TwoStreamNet, build_network, preprocess, resize_images
@@ -249,16 +250,14 @@ def add_arguments(parser):
                         help='label-preserving photometric augmentation (default: off)')
     parser.add_argument('--seed', type=int, default=0,
                         help='seed of split, init and shuffling (default: 0)')
-    parser.add_argument('--device', default='auto', help='cpu, cuda or auto (default: auto)')
-    parser.add_argument('--threads', type=int, help='torch.set_num_threads (default: torch\'s)')
+    add_torch_arguments(parser)
     parser.add_argument('--no-plot', action='store_true', help='skip the loss-curve PNG')
 
 
 def run(args):
-    if args.threads:
-        torch.set_num_threads(args.threads)
     out = args.out or Path('runs') / args.preset / 'model.pt'
     try:
+        apply_torch_arguments(args)
         result = train(args.dataset, out, preset=args.preset, samples=args.samples, val=args.val,
                        seed=args.seed, device=args.device, plot=not args.no_plot,
                        epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
