@@ -19,11 +19,6 @@ NODE_MODULES = {
     'servo_controller': 'cnn_ibvs_ros.servo_controller_node',
 }
 
-# Per-node environment defaults (a variable the user set wins).  Mesa's CPU rasteriser renders
-# the simulator's frames on one thread, so on a small machine a core stays free for the
-# estimator's torch thread instead of every process fighting over all cores.
-NODE_ENV = {'mh5_sim': {'LP_NUM_THREADS': '1'}}
-
 
 def config_dir():
     """The package's config/ folder: the source tree's (pip -e) or the installed share/ (colcon)."""
@@ -68,7 +63,6 @@ class NodeProcess:
         self.log_path = log_dir / f'{name}.log'
         self._log = open(self.log_path, 'wb')
         env = dict(os.environ, PYTHONUNBUFFERED='1')
-        env.update({k: v for k, v in NODE_ENV.get(name, {}).items() if k not in os.environ})
         self.process = subprocess.Popen(self.command, stdout=self._log, stderr=subprocess.STDOUT,
                                         env=env, start_new_session=True)
 

@@ -187,8 +187,11 @@ class MH5SimNode(Node):
 
     def _publish_state(self):
         stamp = _stamp(self.sim.time)
+        image = self.sim.render()
+        if not self.context.ok():      # shut down while rendering
+            return
         self._clock_pub.publish(Clock(clock=stamp))
-        self._image_pub.publish(rgb_to_image_msg(self.sim.render(), stamp, CAMERA_FRAME))
+        self._image_pub.publish(rgb_to_image_msg(image, stamp, CAMERA_FRAME))
         self._info_pub.publish(camera_info_msg(self.sim.intrinsics(), stamp, CAMERA_FRAME))
         joints = JointState(name=list(self.sim.joint_names),
                             position=self.sim.joint_positions().tolist(),
