@@ -27,9 +27,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <exec_depend>python3-torch</exec_depend>
-  <exec_depend>python3-mujoco-pip</exec_depend>
-  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- torch, mujoco and rosbags have no rosdep keys that resolve on every platform: install
+       them with `pip install -r requirements.txt` (README, "With ROS 2 Jazzy installed"). -->
 
   <test_depend>python3-pytest</test_depend>
 
