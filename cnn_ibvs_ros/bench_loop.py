@@ -16,12 +16,10 @@ import time
 
 import rclpy
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo
-from std_srvs.srv import SetBool, Trigger
 
+from cnn_ibvs_ros.loop_client import LoopClient
 from cnn_ibvs_ros.processes import NodeGroup
 from cnn_ibvs_ros.timing import latency_stats
 
@@ -30,11 +28,11 @@ def _key(header):
     return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
 
 
-class LatencyProbe(Node):
+class LatencyProbe(LoopClient):
     """Arrival times (wall, s) of images, estimates, commands and ground truth by stamp."""
 
-    def __init__(self, **kwargs):
-        super().__init__('cnn_ibvs_bench_loop', **kwargs)
+    def __init__(self, check=None, **kwargs):
+        super().__init__('cnn_ibvs_bench_loop', check, **kwargs)
         self.arrivals = {'image': {}, 'estimate': {}, 'command': {}, 'truth': {}}
         self.recording = False
         for kind, msg_type, topic, qos in (
@@ -74,42 +72,17 @@ def measure(duration=60.0, model='', warmup=5.0, log=print):
               'servo_controller': {'use_sim_time': True}}
     with NodeGroup(params) as nodes:
         rclpy.init()
-        probe = LatencyProbe()
-        executor = SingleThreadedExecutor()
-        executor.add_node(probe)
-
-        def spin_until(condition, timeout, what):
-            deadline = time.monotonic() + timeout
-            while not condition():
-                nodes.check_alive()
-                if time.monotonic() > deadline:
-                    raise TimeoutError(f'timed out waiting for {what}')
-                executor.spin_once(timeout_sec=0.01)
-
-        def spin_for(seconds):
-            end = time.monotonic() + seconds
-            spin_until(lambda: time.monotonic() > end, seconds + 5, f'{seconds:g} s of spinning')
-
-        def call(srv_type, name, request, tries=200):
-            client = probe.create_client(srv_type, name)
-            for _ in range(tries):       # e.g. capture_goal before the first frame: retry
-                spin_until(client.service_is_ready, 60, name)
-                future = client.call_async(request)
-                spin_until(future.done, 30, f'{name} reply')
-                if future.result().success:
-                    return
-                spin_for(0.1)
-            raise RuntimeError(f'{name} failed: {future.result().message}')
+        probe = LatencyProbe(check=nodes.check_alive)
         try:
-            call(Trigger, 'pose_estimator/capture_goal', Trigger.Request())
-            call(SetBool, 'servo_controller/enable', SetBool.Request(data=True))
+            probe.request_goal_capture(timeout=60)
+            probe.set_enabled(True)
             log(f'loop running; warming up {warmup:g} s, then measuring {duration:g} s ...')
-            spin_for(warmup)
+            probe.spin_for(warmup)
             probe.recording = True
-            spin_for(duration)
+            probe.spin_for(duration)
             # let in-flight estimates for the last frames arrive, but count no new frames
             published = dict(probe.arrivals['truth'])
-            spin_for(0.5)
+            probe.spin_for(0.5)
             probe.arrivals['truth'] = published
         finally:
             probe.destroy_node()

@@ -19,14 +19,13 @@ import numpy as np
 import rclpy
 import yaml
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rcl_interfaces.srv import GetParameters
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
-from std_srvs.srv import SetBool, Trigger
 
 from cnn_ibvs_ros.bag_plot import ServoSeries, plot_servo_run
+from cnn_ibvs_ros.loop_client import LoopClient
 from cnn_ibvs_ros.msg_conversions import (pose4_to_pose_stamped, pose_stamped_to_pose4,
                                           twist_stamped_to_twist4)
 from cnn_ibvs_ros.pose import pose_error, to_display_units
@@ -43,11 +42,11 @@ def _stamp_s(header):
     return header.stamp.sec + header.stamp.nanosec * 1e-9
 
 
-class DemoDriver(Node):
+class DemoDriver(LoopClient):
     """Drives the three nodes through trials; keeps the latest of every topic it needs."""
 
-    def __init__(self, **kwargs):
-        super().__init__('cnn_ibvs_demo', **kwargs)
+    def __init__(self, check=None, **kwargs):
+        super().__init__('cnn_ibvs_demo', check, **kwargs)
         self.truth = None                 # (stamp_s, pose4) of the last ground truth
         self.truth_count = 0
         self.goal_estimates = 0
@@ -59,12 +58,8 @@ class DemoDriver(Node):
         self.create_subscription(Bool, 'servo/converged', self._on_converged, LATCHED)
         self.create_subscription(PoseStamped, 'pose_estimate/goal', self._on_goal, LATCHED)
         self.teleport_pub = self.create_publisher(PoseStamped, 'mh5_sim/teleport', 10)
-        self.capture = self.create_client(Trigger, 'pose_estimator/capture_goal')
-        self.enable = self.create_client(SetBool, 'servo_controller/enable')
         self.controller_params = self.create_client(GetParameters, 'servo_controller/get_parameters')
         self.tolerances = None
-        self.executor_ = SingleThreadedExecutor(context=self.context)
-        self.executor_.add_node(self)
 
     # -- topic callbacks -----------------------------------------------------------------
     def _on_truth(self, msg):
@@ -85,23 +80,6 @@ class DemoDriver(Node):
         self.goal_estimates += 1
 
     # -- helpers -------------------------------------------------------------------------
-    def spin_until(self, condition, timeout, what, check=None):
-        """Spin until ``condition()``; TimeoutError naming ``what`` otherwise."""
-        deadline = time.monotonic() + timeout
-        while not condition():
-            if time.monotonic() > deadline:
-                raise TimeoutError(f'timed out after {timeout:.0f} s waiting for {what}')
-            if check:
-                check()
-            self.executor_.spin_once(timeout_sec=0.01)
-
-    def call(self, client, request, timeout=10.0):
-        """Call a service and return its response (TimeoutError if none comes)."""
-        self.spin_until(client.service_is_ready, timeout, f'service {client.srv_name}')
-        future = client.call_async(request)
-        self.spin_until(future.done, timeout, f'a reply from {client.srv_name}')
-        return future.result()
-
     def wait_frames(self, count, timeout=5.0):
         """Wait until ``count`` more ground-truth messages (camera frames) arrived."""
         target = self.truth_count + count
@@ -115,23 +93,10 @@ class DemoDriver(Node):
                         timeout, f'the arm at {np.round(pose, 4).tolist()}')
         self.wait_frames(2)
 
-    def set_enabled(self, on):
-        """Enable or disable the controller; RuntimeError if it refuses."""
-        response = self.call(self.enable, SetBool.Request(data=on))
-        if not response.success:
-            raise RuntimeError(f'servo_controller refused enable={on}: {response.message}')
-
     def capture_goal(self, timeout=20.0):
         """Take the latest frame as the goal and wait for its estimate."""
         before = self.goal_estimates
-        deadline = time.monotonic() + timeout
-        while True:
-            response = self.call(self.capture, Trigger.Request())
-            if response.success:
-                break
-            if time.monotonic() > deadline:
-                raise RuntimeError(f'capture_goal failed: {response.message}')
-            self.wait_frames(1)           # e.g. the estimator has not seen a frame yet
+        self.request_goal_capture(timeout)
         self.spin_until(lambda: self.goal_estimates > before, timeout, 'pose_estimate/goal')
 
     def read_tolerances(self):
@@ -145,7 +110,7 @@ class DemoDriver(Node):
         return outside[-1] + 1 if outside else 0
 
     # -- a trial -------------------------------------------------------------------------
-    def run_trial(self, trial, timeout, check=None):
+    def run_trial(self, trial, timeout):
         """Goal image at ``trial.goal``, start at ``trial.start``, servo; a TrialResult."""
         if self.tolerances is None:
             self.read_tolerances()
@@ -165,7 +130,7 @@ class DemoDriver(Node):
             return any(t >= enabled_at and ok for t, ok in self.converged_msgs) and self.errors
         reason = ''
         try:
-            self.spin_until(converged, timeout, 'servo/converged', check)
+            self.spin_until(converged, timeout, 'servo/converged')
         except TimeoutError as exc:
             reason = str(exc)
         steps = self.steps_to_tolerance() if not reason else len(self.errors)
@@ -260,16 +225,16 @@ def _run(args):
     results = []
     with NodeGroup(params, log_dir=out / 'logs') as nodes:
         rclpy.init()
-        driver = DemoDriver()
+        driver = DemoDriver(check=nodes.check_alive)
         recorder = None
         try:
             if args.bag:
                 from cnn_ibvs_ros.bag_record import BagRecorder
                 recorder = BagRecorder(driver, out / 'bag')
                 recorder.start()
-            driver.spin_until(lambda: driver.truth is not None, 60, 'the simulator', nodes.check_alive)
+            driver.spin_until(lambda: driver.truth is not None, 60, 'the simulator')
             for trial in trials:
-                result = driver.run_trial(trial, args.timeout, nodes.check_alive)
+                result = driver.run_trial(trial, args.timeout)
                 results.append(result)
                 log(f'  trial {trial.index}: {"converged" if result.converged else "FAILED"} in '
                     f'{result.steps} steps, {result.seconds:.2f} s; final TRUE error '

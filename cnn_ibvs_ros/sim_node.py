@@ -89,6 +89,7 @@ class MH5SimNode(Node):
         self._rng = np.random.default_rng(config.seed)
         self._last_command_time = None
         self._warned_uncontrolled = False
+        self._camera_info = camera_info_msg(self.sim.intrinsics(), Time(), CAMERA_FRAME)
 
         self._image_pub = self.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
         self._info_pub = self.create_publisher(CameraInfo, 'camera/camera_info',
@@ -192,7 +193,8 @@ class MH5SimNode(Node):
             return
         self._clock_pub.publish(Clock(clock=stamp))
         self._image_pub.publish(rgb_to_image_msg(image, stamp, CAMERA_FRAME))
-        self._info_pub.publish(camera_info_msg(self.sim.intrinsics(), stamp, CAMERA_FRAME))
+        self._camera_info.header.stamp = stamp
+        self._info_pub.publish(self._camera_info)
         joints = JointState(name=list(self.sim.joint_names),
                             position=self.sim.joint_positions().tolist(),
                             velocity=self.sim.joint_velocities().tolist())
