@@ -72,3 +72,51 @@ def twist_stamped_to_twist4(msg):
     """(4,) array (vx, vy, vz, wz) of a TwistStamped (or Twist); angular.x/y are ignored."""
     twist = getattr(msg, 'twist', msg)
     return np.array([twist.linear.x, twist.linear.y, twist.linear.z, twist.angular.z])
+
+
+# Covariance indices (row-major 6x6: x, y, z, rot x, rot y, rot z) of the four estimated DOF.
+COVARIANCE_DIAGONAL = (0, 7, 14, 35)
+
+
+def estimate_to_pose_cov_stamped(estimate, stamp=None):
+    """PoseWithCovarianceStamped of an :class:`~cnn_ibvs_ros.estimate.Estimate`.
+
+    frame_id = the estimate's reference frame; the covariance diagonal of x, y, z and yaw holds
+    ``estimate.covariance_diagonal()`` (infinite for an invalid estimate); roll and pitch are
+    held level by the arm and get variance 0.  NaN poses are published as NaN.
+    """
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    msg = PoseWithCovarianceStamped()
+    _header(msg, stamp, estimate.frame)
+    x, y, z, rz = (float(v) for v in _four(estimate.pose, 'pose'))
+    msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = x, y, z
+    q = msg.pose.pose.orientation
+    if np.isfinite(rz):
+        q.x, q.y, q.z, q.w = yaw_to_quaternion(rz)
+    else:
+        q.x, q.y, q.z, q.w = 0.0, 0.0, float('nan'), float('nan')
+    covariance = [0.0] * 36
+    for index, value in zip(COVARIANCE_DIAGONAL, estimate.covariance_diagonal()):
+        covariance[index] = float(value)
+    msg.pose.covariance = covariance
+    return msg
+
+
+def pose_cov_stamped_to_estimate(msg):
+    """(pose (4,), valid, variances (4,)) of a PoseWithCovarianceStamped estimate.
+
+    ``valid`` is False when any of the x, y, z, yaw variances is not finite or the pose has a
+    NaN; a zero quaternion also reads as invalid (pose all NaN).
+    """
+    pose = msg.pose.pose
+    p, q = pose.position, pose.orientation
+    quat = np.array([q.x, q.y, q.z, q.w], dtype=float)
+    norm = np.linalg.norm(quat)
+    if not np.isfinite(norm) or norm == 0.0:
+        vec = np.array([p.x, p.y, p.z, np.nan])
+    else:
+        vec = np.array([p.x, p.y, p.z, wrap_angle(quaternion_to_yaw(*(quat / norm)))])
+    variances = np.array([msg.pose.covariance[i] for i in COVARIANCE_DIAGONAL], dtype=float)
+    valid = bool(np.all(np.isfinite(vec)) and np.all(np.isfinite(variances)))
+    return vec, valid, variances
