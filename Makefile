@@ -26,7 +26,7 @@ demo: $(STAMP)
 	$(ROS_ENV) $(VENV)/bin/cnn_ibvs demo $(DEMO_ARGS)
 
 test: $(STAMP)
-	$(ROS_ENV) $(PY) -m pytest test $(PYTEST_ARGS)
+	$(ROS_ENV) $(PY) -m pytest $(PYTEST_ARGS)   # testpaths = test (pytest.ini); PYTEST_ARGS="test/test_x.py" runs one file
 
 bench: $(STAMP)
 	$(ROS_ENV) $(VENV)/bin/cnn_ibvs bench-sim
