@@ -20,6 +20,7 @@ $(STAMP): requirements.txt requirements-ros.txt requirements-dev.txt setup.py se
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -r requirements.txt -r requirements-ros.txt -r requirements-dev.txt
 	$(PY) -m pip install --quiet --no-deps -e .
+	$(PY) tools/build_ros_msgs.py   # tf2_msgs: no wheel on PyPI, built against the ROS wheels
 	touch $@
 
 demo: $(STAMP)
