@@ -48,6 +48,7 @@ def test_install_layout_is_what_ros2_run_and_launch_expect(workspace):
         sorted(p.name for p in (ROOT / 'config').glob('*.yaml'))
     assert sorted(p.name for p in (share / PKG / 'launch').glob('*.launch.py')) == \
         sorted(p.name for p in (ROOT / 'launch').glob('*.launch.py'))
+    assert (share / PKG / 'urdf' / 'mh5_camera.urdf').is_file()
 
 
 def test_installed_executable_runs_from_the_install_tree(workspace):
