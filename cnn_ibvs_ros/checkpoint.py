@@ -16,15 +16,20 @@ Inference::
 
     est = load_estimator(path=None, device='auto')   # None / '' -> the shipped model
     poses = est.predict(images)                      # (N, 4) float64: x, y, z (m), rz (rad)
+    poses, validity = est.predict_with_validity(images)   # validity: (N,) probability 0..1
     pose = est.predict_one(image)                    # (4,)
+    estimate = est.estimate(image)                   # cnn_ibvs_ros.estimate.Estimate
 """
 import os
 from pathlib import Path
+
+import math
 
 import numpy as np
 import torch
 
 from cnn_ibvs_ros.dataset import software_versions
+from cnn_ibvs_ros.estimate import BASE_FRAME, Estimate
 from cnn_ibvs_ros.network import PRESETS, PoseNet, TwoStreamNet, preprocess
 from cnn_ibvs_ros.normalization import PoseNormalizer
 
@@ -159,25 +164,45 @@ def load_checkpoint(path, device='cpu'):
     return model, info
 
 
-class PoseEstimator:
-    """Single-image pose inference with a loaded checkpoint (the pose estimator's core)."""
+RANGE_MARGIN = 0.1   # fraction of a range's width an estimate may lie outside it and count
 
-    def __init__(self, model, metadata):
+
+class PoseEstimator:
+    """Single-image pose inference with a loaded checkpoint (the pose estimator's core).
+
+    ``min_confidence``: an estimate whose validity probability is below it is invalid.
+    """
+
+    def __init__(self, model, metadata, min_confidence=0.5):
         self.model = model.eval()
         self.metadata = metadata
         self.device = next(model.parameters()).device
+        self.min_confidence = float(min_confidence)
+        meta = metadata.get('metadata', {})
+        self.reference_frame = meta.get('frame', BASE_FRAME)
+        self.pose_ranges = meta.get('pose_ranges') or model.normalizer.to_dict()['ranges']
+        mae = meta.get('metrics', {}).get('val_mae', {})
+        # Expected error of a valid estimate: sigma ~ 1.25 MAE for a normal error (mm, deg).
+        scale = (1e-3, 1e-3, 1e-3, math.pi / 180.0)
+        self.variances = np.array([(1.25 * float(mae.get(n, 1.0)) * k) ** 2
+                                   for n, k in zip(('x', 'y', 'z', 'rz'), scale)])
 
     @property
     def input_size(self):
         """(width, height) the images are resized to."""
         return self.model.input_size
 
-    def predict(self, images):
-        """(N, H, W, 3) uint8 RGB array or list of (H, W, 3), any size -> (N, 4) float64 poses."""
+    def predict_with_validity(self, images):
+        """Images (as :meth:`predict`) -> ((N, 4) float64 poses, (N,) validity probability)."""
         batch = preprocess(images, self.input_size, self.device)
         with torch.inference_mode():
-            poses = self.model.pose(batch)
-        return poses.to('cpu', torch.float64).numpy()
+            poses, validity = self.model.outputs(batch)
+        return (poses.to('cpu', torch.float64).numpy(),
+                validity.to('cpu', torch.float64).numpy())
+
+    def predict(self, images):
+        """(N, H, W, 3) uint8 RGB array or list of (H, W, 3), any size -> (N, 4) float64 poses."""
+        return self.predict_with_validity(images)[0]
 
     def predict_one(self, image):
         """(H, W, 3) uint8 RGB -> (4,) pose (x, y, z in m, rz in rad)."""
@@ -186,9 +211,38 @@ class PoseEstimator:
             raise ValueError(f'predict_one takes one (H, W, 3) image, got shape {image.shape}')
         return self.predict(image)[0]
 
+    def outside_trained_range(self, pose):
+        """Names of the DOF of ``pose`` outside the training ranges (+ RANGE_MARGIN), [] if none."""
+        out = []
+        for name, value in zip(('x', 'y', 'z', 'rz'), pose):
+            low, high = self.pose_ranges[name]
+            if name == 'rz' and high - low >= 2 * math.pi - 1e-6:
+                continue
+            margin = RANGE_MARGIN * (high - low)
+            if not low - margin <= value <= high + margin:
+                out.append(name)
+        return out
 
-def load_estimator(path=None, device='auto'):
+    def estimate(self, image):
+        """(H, W, 3) uint8 RGB -> :class:`~cnn_ibvs_ros.estimate.Estimate` of one image."""
+        image = np.asarray(image)
+        if image.ndim != 3:
+            raise ValueError(f'estimate takes one (H, W, 3) image, got shape {image.shape}')
+        poses, validity = self.predict_with_validity(image)
+        pose, confidence = poses[0], float(validity[0])
+        reason = ''
+        if confidence < self.min_confidence:
+            reason = (f'part not (fully) in view: confidence {confidence:.2f} < '
+                      f'{self.min_confidence:.2f}')
+        elif self.outside_trained_range(pose):
+            reason = f'pose outside the trained range in {", ".join(self.outside_trained_range(pose))}'
+        return Estimate(pose, not reason, confidence, self.reference_frame, self.variances, reason)
+
+    estimate_goal = estimate
+
+
+def load_estimator(path=None, device='auto', min_confidence=0.5):
     """PoseEstimator of the checkpoint at ``path`` (None or '' -> the shipped model)."""
     model, info = load_checkpoint(Path(path) if path else DEFAULT_MODEL_PATH,
                                   device=resolve_device(device))
-    return PoseEstimator(model, info)
+    return PoseEstimator(model, info, min_confidence)

@@ -3,9 +3,12 @@
 A dataset is a directory a person can inspect with ordinary tools::
 
     <dir>/images/000000.png ...  the rendered camera images, RGB PNG (480x360 by default)
-    <dir>/labels.csv             one row per image: index,file,x,y,z,rz; '#' lines document
-                                 the units (x, y, z in metres, rz in radians, camera pose in
-                                 base_link as measured after placing the camera)
+    <dir>/labels.csv             one row per image: index,file,x,y,z,rz,valid; '#' lines
+                                 document the units (x, y, z in metres, rz in radians) and
+                                 the frame (metadata.json ``labels.frame``: the camera pose in
+                                 the part's frame, or in base_link for ``frame: base``
+                                 datasets); valid is 1 when the whole part is in view, 0 for
+                                 negatives (no part, part partly or fully out of view)
     <dir>/metadata.json          everything needed to reproduce the images: sampling ranges,
                                  seed, simulator settings, scene, camera intrinsics, versions
     <dir>/cache/<W>x<H>.npy      optional: all images resized to a network input size, one
@@ -29,19 +32,22 @@ import numpy as np
 from cnn_ibvs_ros.pose import DOF_NAMES
 
 FORMAT_NAME = 'cnn_ibvs_ros.dataset'
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)   # version 1: no valid column (every image valid)
 PARTIAL_SUFFIX = '.partial'
 LABELS_FILE = 'labels.csv'
 METADATA_FILE = 'metadata.json'
 IMAGES_DIR = 'images'
 CACHE_DIR = 'cache'
-LABEL_COLUMNS = ('index', 'file') + DOF_NAMES
+LABEL_COLUMNS = ('index', 'file') + DOF_NAMES + ('valid',)
 LABELS_DOC = (
     '# cnn_ibvs_ros dataset labels, one row per image.',
     '# index: sample number (the pose is derived from (seed, index), see metadata.json)',
     '# file: image path relative to this directory (RGB PNG)',
-    '# x, y, z: camera optical centre in base_link, metres',
-    '# rz: camera rotation about the base z axis, radians in (-pi, pi]',
+    '# x, y, z: camera optical centre, metres, in the frame named by metadata.json labels.frame',
+    '#   (part: the part frame, z above the part top; base: base_link)',
+    '# rz: camera heading about z in that frame, radians in (-pi, pi]',
+    '# valid: 1 when the whole part is in view, 0 for a negative image',
 )
 
 
@@ -98,9 +104,10 @@ def read_image(path):
     return bgr[:, :, ::-1].copy()
 
 
-def format_label_row(index, pose):
+def format_label_row(index, pose, valid=True):
     """One labels.csv row (floats written exactly, so labels round-trip)."""
-    return [str(int(index)), image_name(index)] + [repr(float(v)) for v in pose]
+    return ([str(int(index)), image_name(index)] + [repr(float(v)) for v in pose]
+            + [str(int(bool(valid)))])
 
 
 def write_labels(path, rows):
@@ -114,21 +121,25 @@ def write_labels(path, rows):
 
 
 def parse_label_lines(lines, source, strict=True):
-    """Parse label rows -> {index: (file, pose)}; '#' and header lines are skipped.
+    """Parse label rows -> {index: (file, pose, valid)}; '#' and header lines are skipped.
 
-    With ``strict=False`` malformed rows (an interrupted append) are dropped instead of raising.
+    Rows without the valid column (format version 1) read as valid.  With ``strict=False``
+    malformed rows (an interrupted append) are dropped instead of raising.
     """
     rows = {}
     for number, row in enumerate(csv.reader(lines), 1):
         if not row or row[0].startswith('#') or row[0] == LABEL_COLUMNS[0]:
             continue
         try:
-            if len(row) != len(LABEL_COLUMNS):
+            if len(row) not in (len(LABEL_COLUMNS) - 1, len(LABEL_COLUMNS)):
                 raise ValueError(f'expected {len(LABEL_COLUMNS)} columns {LABEL_COLUMNS}')
-            pose = np.array([float(v) for v in row[2:]])
+            pose = np.array([float(v) for v in row[2:6]])
             if not np.all(np.isfinite(pose)):
                 raise ValueError('non-finite pose')
-            rows[int(row[0])] = (row[1], pose)
+            valid = row[6] if len(row) == len(LABEL_COLUMNS) else '1'
+            if valid not in ('0', '1'):
+                raise ValueError(f'valid must be 0 or 1, got {valid!r}')
+            rows[int(row[0])] = (row[1], pose, valid == '1')
         except ValueError as exc:
             if strict:
                 raise DatasetError(f'{source}: line {number}: {exc}: {row}') from None
@@ -151,9 +162,9 @@ def read_metadata(path):
         raise DatasetError(f'{path}: unreadable metadata: {exc}') from None
     if not isinstance(metadata, dict) or metadata.get('format') != FORMAT_NAME:
         raise DatasetError(f'{path}: not a {FORMAT_NAME} metadata file')
-    if metadata.get('format_version') != FORMAT_VERSION:
+    if metadata.get('format_version') not in READABLE_VERSIONS:
         raise DatasetError(f'{path}: dataset format version {metadata.get("format_version")}, '
-                           f'this software reads version {FORMAT_VERSION}')
+                           f'this software reads versions {list(READABLE_VERSIONS)}')
     return metadata
 
 
@@ -161,7 +172,8 @@ class Dataset:
     """A complete dataset directory, opened for reading.
 
     Attributes: ``directory``, ``metadata`` (dict), ``files`` (relative image paths),
-    ``poses`` ((N, 4) float64, m / rad), ``fingerprint`` (sha256 of labels and metadata).
+    ``poses`` ((N, 4) float64, m / rad), ``valid`` ((N,) bool), ``frame`` ('part' or
+    'base_link'), ``fingerprint`` (sha256 of labels and metadata).
     """
 
     def __init__(self, directory):
@@ -186,6 +198,8 @@ class Dataset:
                                f'found {len(rows)} rows')
         self.files = [rows[i][0] for i in range(count)]
         self.poses = np.stack([rows[i][1] for i in range(count)]) if count else np.zeros((0, 4))
+        self.valid = np.array([rows[i][2] for i in range(count)], dtype=bool)
+        self.frame = self.metadata.get('labels', {}).get('frame_id', 'base_link')
         missing = [f for f in self.files if not (self.directory / f).is_file()]
         if missing:
             raise DatasetError(f'{self.directory}: {len(missing)} image(s) missing, '

@@ -1,9 +1,19 @@
 """``cnn_ibvs collect``: render a labelled image dataset from the simulator.
 
-The camera is placed (straight down) at poses drawn uniformly around the block: standoff,
-x / y offsets and Rz from ``config/dataset.yaml``, overridable by flags.  Pose ``i`` (and, with
-``--randomize``, its appearance and sensor noise) comes from a generator seeded with
-``(seed, i)`` only, so a dataset is the same whatever the worker count or interruptions.
+Two label frames (``frame`` in ``config/dataset.yaml``):
+
+* ``part`` (default): every image first puts the part somewhere in a region around its nominal
+  place at a random yaw, then the camera (straight down) at an offset from it; the label is the
+  camera pose in the part's frame (:func:`cnn_ibvs_ros.sim.part_relative_pose`).  A fraction
+  ``negatives`` of the images are negatives (label valid = 0): the part taken out, or moved so
+  that it is partly or fully out of view.
+* ``base``: the paper's formulation, the part fixed at its nominal place and the camera pose in
+  base_link as the label.
+
+Standoff, x / y offsets and Rz come from the config, overridable by flags.  Sample ``i`` (its
+poses and, with ``--randomize``, its scene, distractors and sensor effects) comes from a
+generator seeded with ``(seed, i)`` only, so a dataset is the same whatever the worker count or
+interruptions.
 The format is described in :mod:`cnn_ibvs_ros.dataset`.  ``render_samples`` is shared with
 ``cnn_ibvs evaluate``, which renders fresh held-out sets the same way.
 """
@@ -18,16 +28,18 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import yaml
 
 from cnn_ibvs_ros import dataset as ds
 from cnn_ibvs_ros.pose import DOF_NAMES, wrap_angle
-from cnn_ibvs_ros.sim import MH5Sim, SimConfig
+from cnn_ibvs_ros.sim import SCENE_VARIANTS, MH5Sim, SimConfig
 
 CONFIG_NAME = 'dataset.yaml'
 PARTIAL_LABELS = 'labels.partial.csv'
 MAX_PLACE_ATTEMPTS = 100
+FRAMES = {'part': 'part', 'base': 'base_link'}   # spec.frame -> frame id of the labels
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,6 +54,13 @@ class CollectSpec:
     rz_deg: float = 35.0
     randomize: bool = False
     noise_std: float = 3.0
+    frame: str = 'part'
+    part_offset_m: float = 0.03
+    part_yaw_deg: float = 180.0
+    negatives: float = 0.0
+    variant: str = 'train'
+    max_distractors: int = 5
+    sensor_effects: bool = True
     sim: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
@@ -53,8 +72,18 @@ class CollectSpec:
             problems.append(f'standoff_m must be [low, high] with 0 < low < high, got {[lo, hi]}')
         if self.x_offset_m < 0 or self.y_offset_m < 0:
             problems.append('x_offset_m and y_offset_m must be >= 0')
-        if not 0.0 < self.rz_deg < 180.0:
-            problems.append(f'rz_deg must be in (0, 180), got {self.rz_deg}')
+        if not 0.0 < self.rz_deg <= 180.0:
+            problems.append(f'rz_deg must be in (0, 180], got {self.rz_deg}')
+        if self.frame not in FRAMES:
+            problems.append(f'frame must be one of {sorted(FRAMES)}, got {self.frame!r}')
+        if self.frame == 'base' and self.rz_deg >= 180.0:
+            problems.append('frame base needs rz_deg < 180 (its Rz is normalised over a range)')
+        if not 0.0 <= self.negatives < 1.0:
+            problems.append(f'negatives must be in [0, 1), got {self.negatives}')
+        if self.variant not in SCENE_VARIANTS:
+            problems.append(f'variant must be one of {list(SCENE_VARIANTS)}, got {self.variant!r}')
+        if not 0.0 <= self.part_yaw_deg <= 180.0 or self.part_offset_m < 0:
+            problems.append('part_yaw_deg must be in [0, 180] and part_offset_m >= 0')
         if self.noise_std < 0:
             problems.append(f'noise_std must be >= 0, got {self.noise_std}')
         if problems:
@@ -72,7 +101,8 @@ class CollectSpec:
         values = dict(values)
         if 'standoff_m' in values:
             values['standoff_m'] = tuple(float(v) for v in values['standoff_m'])
-        for key in ('x_offset_m', 'y_offset_m', 'rz_deg', 'noise_std'):
+        for key in ('x_offset_m', 'y_offset_m', 'rz_deg', 'noise_std', 'part_offset_m',
+                    'part_yaw_deg', 'negatives'):
             if key in values:
                 values[key] = float(values[key])
         values['sim'] = dict(values.get('sim') or {})
@@ -130,10 +160,14 @@ def load_spec(config_path=None, **overrides):
 
 
 def pose_ranges(spec, block_xy_yaw, block_top_z):
-    """Absolute sampling ranges {dof: [low, high]} in base_link (m, rad)."""
+    """Label ranges {dof: [low, high]} (m, rad): in base_link, or in the part frame."""
+    lo, hi = spec.standoff_m
+    if spec.frame == 'part':
+        reach = math.hypot(spec.x_offset_m, spec.y_offset_m)
+        return {'x': [-reach, reach], 'y': [-reach, reach], 'z': [lo, hi],
+                'rz': [-math.radians(spec.rz_deg), math.radians(spec.rz_deg)]}
     bx, by, byaw = block_xy_yaw
     rz = math.radians(spec.rz_deg)
-    lo, hi = spec.standoff_m
     return {'x': [bx - spec.x_offset_m, bx + spec.x_offset_m],
             'y': [by - spec.y_offset_m, by + spec.y_offset_m],
             'z': [block_top_z + lo, block_top_z + hi],
@@ -149,25 +183,98 @@ def sample_pose(ranges, rng):
     return pose
 
 
-def render_sample(sim, spec, ranges, index):
-    """Place the camera at pose ``index`` of ``spec`` and render: (image, measured pose)."""
-    rng = np.random.default_rng([spec.seed, index])
+def _place_camera(sim, draw, index):
     for _ in range(MAX_PLACE_ATTEMPTS):
         try:
-            sim.place(sample_pose(ranges, rng))
-            break
+            sim.place(draw())
+            return
         except ValueError:
             continue   # unreachable draw: the next draw of the same generator replaces it
-    else:
-        raise RuntimeError(f'sample {index}: no reachable pose in {MAX_PLACE_ATTEMPTS} draws; '
-                           f'are the ranges inside the workspace {sim.workspace}?')
+    raise RuntimeError(f'sample {index}: no reachable pose in {MAX_PLACE_ATTEMPTS} draws; '
+                       f'are the ranges inside the workspace {sim.workspace}?')
+
+
+def _camera_near_part(spec, sim, rng):
+    """A camera pose (base_link) at the spec's offsets from the part's current pose."""
+    px, py, yaw = sim.part_pose()
+    lo, hi = spec.standoff_m
+    return np.array([px + rng.uniform(-spec.x_offset_m, spec.x_offset_m),
+                     py + rng.uniform(-spec.y_offset_m, spec.y_offset_m),
+                     sim.block_top_z + rng.uniform(lo, hi),
+                     wrap_angle(yaw + rng.uniform(-1.0, 1.0) * math.radians(spec.rz_deg))])
+
+
+def _negative(sim, rng):
+    """Turn the scene into a negative: the part out, straddling the image border, or elsewhere."""
+    kind = rng.uniform()
+    if kind < 0.3:
+        sim.remove_part()
+        return
+    lo, hi = sim.platform_bounds()
+    for _ in range(50):
+        if kind < 0.65:   # centre on a random point of the image border: partly out of view
+            k = sim.intrinsics()
+            edge = rng.integers(4)
+            t = rng.uniform()
+            u = (0.0, k['width'] - 1.0, t * (k['width'] - 1.0), t * (k['width'] - 1.0))[edge]
+            v = (t * (k['height'] - 1.0), t * (k['height'] - 1.0), 0.0, k['height'] - 1.0)[edge]
+            xy = sim.ground_point(u, v)
+        else:
+            xy = rng.uniform(lo + 0.03, hi - 0.03)
+        if np.all(xy >= lo + 0.01) and np.all(xy <= hi - 0.01):
+            sim.set_part_pose(xy[0], xy[1], rng.uniform(-math.pi, math.pi))
+            if sim.part_visibility() < 1.0:
+                return
+    sim.remove_part()
+
+
+def apply_sensor_effects(image, rng, noise_std):
+    """Camera effects on an (H, W, 3) uint8 image: exposure, gamma, blur and sensor noise."""
+    levels = np.arange(256, dtype=np.float32) * (rng.uniform(0.6, 1.5) / 255.0)
+    lut = np.clip(np.clip(levels, 0.0, 1.0) ** rng.uniform(0.7, 1.4) * 255.0 + 0.5, 0, 255)
+    out = cv2.LUT(image, lut.astype(np.uint8))
+    if rng.uniform() < 0.3:
+        out = cv2.GaussianBlur(out, (0, 0), rng.uniform(0.5, 1.8))
+    std = rng.uniform(0.0, 2.0) * noise_std
+    if std > 0:   # OpenCV's generator, seeded from rng: 10x faster than numpy's normals
+        noise = np.empty(out.shape, np.int16)
+        cv2.setRNGSeed(int(rng.integers(2 ** 31)))
+        cv2.randn(noise, 0.0, std)
+        out = cv2.add(out, noise, dtype=cv2.CV_8U)
+    return out
+
+
+def render_sample(sim, spec, ranges, index):
+    """Render sample ``index`` of ``spec`` -> (image, label pose (4,), valid).
+
+    The label is the measured camera pose after placing, in the spec's frame.
+    """
+    rng = np.random.default_rng([spec.seed, index])
+    sim.reset_scene()
     if spec.randomize:
-        sim.randomize_appearance(rng)
+        sim.randomize_appearance(rng, spec.variant)
+    if spec.frame == 'base':
+        _place_camera(sim, lambda: sample_pose(ranges, rng), index)
+    else:
+        bx, by, _ = sim.block_xy_yaw
+        sim.set_part_pose(bx + rng.uniform(-spec.part_offset_m, spec.part_offset_m),
+                          by + rng.uniform(-spec.part_offset_m, spec.part_offset_m),
+                          rng.uniform(-1.0, 1.0) * math.radians(spec.part_yaw_deg))
+        _place_camera(sim, lambda: _camera_near_part(spec, sim, rng), index)
+        if spec.randomize and spec.max_distractors:
+            sim.place_distractors(rng, int(rng.integers(0, spec.max_distractors + 1)))
+        if rng.uniform() < spec.negatives:
+            _negative(sim, rng)
     image = sim.render()
-    if spec.randomize and spec.noise_std > 0:
+    if spec.randomize and spec.sensor_effects:
+        image = apply_sensor_effects(image, rng, spec.noise_std)
+    elif spec.randomize and spec.noise_std > 0:
         noisy = image.astype(np.float32) + rng.normal(0.0, spec.noise_std, image.shape)
         image = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
-    return image, sim.camera_pose()
+    if spec.frame == 'base':
+        return image, sim.camera_pose(), True
+    valid = sim.part_present and sim.part_visibility() == 1.0
+    return image, sim.part_relative_camera_pose(), valid
 
 
 class _Renderer:
@@ -180,11 +287,11 @@ class _Renderer:
 
     def __call__(self, task):
         index, root = task
-        image, pose = render_sample(self.sim, self.spec, self.ranges, index)
+        image, pose, valid = render_sample(self.sim, self.spec, self.ranges, index)
         if root is not None:
             ds.write_image(Path(root) / ds.image_name(index), image)
             image = None
-        return index, pose, image
+        return index, pose, valid, image
 
 
 _worker_renderer = None
@@ -200,7 +307,7 @@ def _worker_task(task):
 
 
 def render_samples(spec, indices, workers=1, root=None):
-    """Yield (index, measured pose, image) for sample ``indices``, in completion order.
+    """Yield (index, label pose, valid, image) for sample ``indices``, in completion order.
 
     With ``root`` each image is written to ``root/images/NNNNNN.png`` by the worker and
     ``None`` is yielded in its place.  ``workers > 1`` renders in 'spawn' processes, each
@@ -236,7 +343,10 @@ def build_metadata(spec):
         'image': {'width': config.width, 'height': config.height, 'encoding': 'PNG, RGB 8 bit'},
         'labels': {'file': ds.LABELS_FILE, 'columns': list(ds.LABEL_COLUMNS),
                    'units': {'x': 'm', 'y': 'm', 'z': 'm', 'rz': 'rad'},
-                   'frame': 'base_link, camera optical centre, measured after placing'},
+                   'frame_id': FRAMES[spec.frame],
+                   'frame': ('camera optical centre in the part frame (z above the part top), '
+                             'measured after placing' if spec.frame == 'part' else
+                             'base_link, camera optical centre, measured after placing')},
         'versions': ds.software_versions(),
     }
     return json.loads(json.dumps(metadata))
@@ -260,7 +370,8 @@ def _read_done(partial):
     if not text.endswith('\n'):
         lines = lines[:-1]
     rows = ds.parse_label_lines(lines, path, strict=False)
-    return {i: pose for i, (name, pose) in rows.items() if (partial / name).is_file()}
+    return {i: (pose, valid) for i, (name, pose, valid) in rows.items()
+            if (partial / name).is_file()}
 
 
 def collect(out, spec, workers=1, progress=True):
@@ -296,13 +407,13 @@ def collect(out, spec, workers=1, progress=True):
             tqdm(total=spec.samples, initial=len(done), desc=f'collect {out.name}', unit='img',
                  disable=not progress) as bar:
         writer = csv.writer(labels, lineterminator='\n')
-        for index, pose, _ in render_samples(spec, todo, workers, root=partial):
-            writer.writerow(ds.format_label_row(index, pose))
+        for index, pose, valid, _ in render_samples(spec, todo, workers, root=partial):
+            writer.writerow(ds.format_label_row(index, pose, valid))
             labels.flush()
-            done[index] = pose
+            done[index] = (pose, valid)
             bar.update()
     ds.write_labels(partial / ds.LABELS_FILE,
-                    [ds.format_label_row(i, done[i]) for i in range(spec.samples)])
+                    [ds.format_label_row(i, *done[i]) for i in range(spec.samples)])
     metadata['created'] = time.strftime('%Y-%m-%dT%H:%M:%S%z')
     metadata['collect_seconds'] = round(time.monotonic() - start, 1)
     ds.write_metadata(partial / ds.METADATA_FILE, metadata)
@@ -326,13 +437,25 @@ def add_arguments(parser):
     parser.add_argument('--seed', type=int, help='base seed of the pose draws (config: seed)')
     parser.add_argument('--standoff', type=float, nargs=2, metavar=('LOW', 'HIGH'),
                         help='camera standoff above the block top, m (config: standoff_m)')
-    parser.add_argument('--x-offset', type=float, help='max |x - block x|, m (config: x_offset_m)')
-    parser.add_argument('--y-offset', type=float, help='max |y - block y|, m (config: y_offset_m)')
-    parser.add_argument('--rz-deg', type=float, help='max |Rz - block yaw|, deg (config: rz_deg)')
+    parser.add_argument('--x-offset', type=float,
+                        help='max |camera x - part x|, m, base axes (config: x_offset_m)')
+    parser.add_argument('--y-offset', type=float,
+                        help='max |camera y - part y|, m, base axes (config: y_offset_m)')
+    parser.add_argument('--rz-deg', type=float,
+                        help='max |camera Rz - part yaw|, deg; 180 = any (config: rz_deg)')
     parser.add_argument('--randomize', action=argparse.BooleanOptionalAction, default=None,
                         help='domain randomisation: random light/colours + sensor noise per image')
     parser.add_argument('--noise-std', type=float,
                         help='sensor noise std, grey levels, with --randomize (config: noise_std)')
+    parser.add_argument('--frame', choices=sorted(FRAMES),
+                        help='label frame: part (camera pose relative to the part) or base '
+                             '(the paper\'s base_link poses) (config: frame)')
+    parser.add_argument('--negatives', type=float,
+                        help='fraction of negative images, frame part (config: negatives)')
+    parser.add_argument('--variant', choices=SCENE_VARIANTS,
+                        help='randomisation set: train or eval, disjoint surfaces (config: variant)')
+    parser.add_argument('--part-offset', type=float,
+                        help='max |part centre - nominal| per axis, m (config: part_offset_m)')
     parser.add_argument('--width', type=int, help='image width in pixels (config: sim.width)')
     parser.add_argument('--height', type=int, help='image height in pixels (config: sim.height)')
     parser.add_argument('--workers', type=int, default=default_workers(),
@@ -345,7 +468,8 @@ def spec_from_args(args):
     return load_spec(args.config, samples=args.samples, seed=args.seed,
                      standoff_m=args.standoff, x_offset_m=args.x_offset,
                      y_offset_m=args.y_offset, rz_deg=args.rz_deg, randomize=args.randomize,
-                     noise_std=args.noise_std, sim=sim)
+                     noise_std=args.noise_std, frame=args.frame, negatives=args.negatives,
+                     variant=args.variant, part_offset_m=args.part_offset, sim=sim)
 
 
 def run(args):

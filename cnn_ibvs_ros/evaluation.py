@@ -39,9 +39,20 @@ def format_mae(stats):
 
 
 def predict_in_batches(estimator, images, batch_size=64):
-    """(N, 4) poses of N images with a PoseEstimator, ``batch_size`` at a time."""
-    return np.concatenate([estimator.predict(images[i:i + batch_size])
-                           for i in range(0, len(images), batch_size)])
+    """((N, 4) poses, (N,) validity) of N images with a PoseEstimator, ``batch_size`` at a time."""
+    parts = [estimator.predict_with_validity(images[i:i + batch_size])
+             for i in range(0, len(images), batch_size)]
+    return np.concatenate([p for p, _ in parts]), np.concatenate([v for _, v in parts])
+
+
+def validity_stats(validity, valid, threshold=0.5):
+    """False-accept rate (negatives taken as valid) and false-reject rate (positives refused)."""
+    accepted = np.asarray(validity) >= threshold
+    valid = np.asarray(valid, dtype=bool)
+    negatives, positives = int((~valid).sum()), int(valid.sum())
+    return {'false_accept': float(accepted[~valid].mean()) if negatives else 0.0,
+            'false_reject': float((~accepted[valid]).mean()) if positives else 0.0,
+            'negatives': negatives, 'positives': positives}
 
 
 def render_heldout(spec, input_size, workers=1, progress=True):

@@ -12,6 +12,14 @@ them) so a checkpoint can store and rebuild it.  ``PRESETS`` holds the two confi
   Measured choices (equal CPU time, fresh renders): 160x120 beat 192x144 and 256x192 on all
   four DOF; dropout 0.1 (with augmentation) left the MAE about 1.7x higher, so dropout is 0.
 
+Two heads (``config['head']``, chosen by the training set's label frame):
+
+- ``pose``: 4 outputs, the normalised (x, y, z, Rz) of the paper (Rz over a range < 2 pi); the
+  paper's base_link formulation.  Every image counts as valid.
+- ``part``: 6 outputs, normalised x, y, z of the camera in the part's frame, (cos Rz, sin Rz)
+  so the relative heading is estimated over the whole circle, and a validity logit: whether
+  the whole part is in view.
+
 ``preprocess`` is the one image path used by training, evaluation and the estimator.
 ``TwoStreamNet`` applies one shared ``PoseNet`` to goal and current image and ends in the
 paper's error layer, e = r_c - r* in metres / radians (Rz wrapped).
@@ -25,7 +33,7 @@ from torch import nn
 
 from cnn_ibvs_ros.normalization import wrap_angle_any
 
-NUM_OUTPUTS = 4
+HEAD_OUTPUTS = {'pose': 4, 'part': 6}
 PIXEL_MEAN = 0.5   # images are fed as (rgb / 255 - PIXEL_MEAN) / PIXEL_STD
 PIXEL_STD = 0.25
 
@@ -88,8 +96,15 @@ class PoseNet(nn.Module):
         for hidden in config['fc']:
             head += [nn.Linear(flat, hidden), nn.ReLU(inplace=True), nn.Dropout(config['dropout'])]
             flat = hidden
-        head.append(nn.Linear(flat, NUM_OUTPUTS))
+        if self.head_kind not in HEAD_OUTPUTS:
+            raise ValueError(f'unknown head {self.head_kind!r}; one of {sorted(HEAD_OUTPUTS)}')
+        head.append(nn.Linear(flat, HEAD_OUTPUTS[self.head_kind]))
         self.head = nn.Sequential(*head)
+
+    @property
+    def head_kind(self):
+        """'pose' (4 outputs) or 'part' (x, y, z, cos, sin, validity logit)."""
+        return self.config.get('head', 'pose')
 
     @property
     def input_size(self):
@@ -100,11 +115,13 @@ class PoseNet(nn.Module):
         return self.head(torch.flatten(self.features(images), 1))
 
 
-def build_network(preset='default', config=None):
+def build_network(preset='default', config=None, head='pose'):
     """Return an untrained ``PoseNet`` of a named preset (``config`` overrides its layers)."""
     if preset not in PRESETS:
         raise ValueError(f'unknown network preset {preset!r}; choose one of {sorted(PRESETS)}')
-    return PoseNet(PRESETS[preset] if config is None else config, preset=preset)
+    config = dict(PRESETS[preset] if config is None else config)
+    config.setdefault('head', head)
+    return PoseNet(config, preset=preset)
 
 
 def resize_images(images, input_size):
@@ -164,9 +181,32 @@ class TwoStreamNet(nn.Module):
     def input_size(self):
         return self.stream.input_size
 
+    def decode(self, raw):
+        """Raw stream outputs -> ((N, 4) poses in m / rad, (N,) validity probability)."""
+        if self.stream.head_kind == 'pose':
+            return self.normalizer.denormalize(raw), torch.ones(raw.shape[0], device=raw.device)
+        xyz = self.normalizer.denormalize(torch.cat([raw[:, :3], torch.zeros_like(raw[:, :1])],
+                                                    dim=1))[:, :3]
+        rz = torch.atan2(raw[:, 4], raw[:, 3]).unsqueeze(1)
+        return torch.cat([xyz, wrap_angle_any(rz)], dim=1), torch.sigmoid(raw[:, 5])
+
+    def encode(self, poses):
+        """(N, 4) poses (m / rad) -> regression targets of the head (numpy or torch, float)."""
+        normalized = self.normalizer.normalize(poses)
+        if self.stream.head_kind == 'pose':
+            return normalized
+        rz = poses[..., 3:]
+        if isinstance(poses, torch.Tensor):
+            return torch.cat([normalized[..., :3], torch.cos(rz), torch.sin(rz)], dim=-1)
+        return np.concatenate([normalized[..., :3], np.cos(rz), np.sin(rz)], axis=-1)
+
+    def outputs(self, images):
+        """(N, 3, H, W) preprocessed images -> ((N, 4) poses, (N,) validity probability)."""
+        return self.decode(self.stream(images))
+
     def pose(self, images):
         """(N, 3, H, W) preprocessed images -> (N, 4) poses in m / rad."""
-        return self.normalizer.denormalize(self.stream(images))
+        return self.outputs(images)[0]
 
     @staticmethod
     def error(goal_pose, current_pose):

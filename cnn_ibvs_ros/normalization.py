@@ -47,8 +47,8 @@ class PoseNormalizer:
         highs = np.array([float(ranges[n][1]) for n in DOF_NAMES])
         if not (np.all(np.isfinite(lows)) and np.all(np.isfinite(highs)) and np.all(highs > lows)):
             raise ValueError(f'pose ranges must be finite with low < high, got {dict(ranges)}')
-        if highs[3] - lows[3] >= 2.0 * np.pi:
-            raise ValueError('the Rz range must be narrower than 2 pi')
+        if highs[3] - lows[3] > 2.0 * np.pi + 1e-9:
+            raise ValueError('the Rz range must not be wider than 2 pi')
         self.ranges = {n: (float(lo), float(hi)) for n, lo, hi in zip(DOF_NAMES, lows, highs)}
         self.centre = (lows + highs) / 2.0
         self.scale = (highs - lows) / 2.0

@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 
 from cnn_ibvs_ros.kinematics import CAMERA_SITE, JOINT_NAMES, CameraKinematics, pose4_from_site
+from cnn_ibvs_ros.pose import wrap_angle
 
 MODEL_PATH = Path(__file__).parent / 'assets' / 'mh5_scene.xml'
 CAMERA_NAME = 'eye_in_hand'
@@ -53,7 +54,37 @@ class _Appearance:
     light_dir: np.ndarray = field(default=None)
     light_diffuse: np.ndarray = field(default=None)
     mat_rgba: np.ndarray = field(default=None)
+    mat_texrepeat: np.ndarray = field(default=None)
+    geom_matid: np.ndarray = field(default=None)
+    geom_rgba: np.ndarray = field(default=None)
     headlight_ambient: np.ndarray = field(default=None)
+
+
+# The part's footprint (m, in its own frame) and height: its bounding box for visibility checks.
+PART_HALF_EXTENT = (0.0275, 0.0165)
+PART_CORNERS = np.array([[sx * PART_HALF_EXTENT[0], sy * PART_HALF_EXTENT[1], z]
+                         for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, BLOCK_HEIGHT)])
+HIDDEN_Z = -1.0   # z of an object taken out of the scene (under the floor)
+DISTRACTORS = tuple(f'distractor_{i}' for i in range(5))
+# Platform materials drawn by randomize_scene: training and evaluation never share one.
+PLATFORM_MATERIALS = {'train': ('platform', 'platform_speckle', 'platform_checker',
+                                'platform_gradient'),
+                      'eval': ('platform_eval',)}
+SCENE_VARIANTS = tuple(PLATFORM_MATERIALS)
+
+
+def part_relative_pose(camera_pose, part_xy_yaw, part_top_z):
+    """Camera 4-DOF pose(s) (x, y, z, Rz in base_link) -> the pose in the part's frame.
+
+    x, y: optical centre in the part frame (origin at its centre, x along its long side);
+    z: height above the part's top face; Rz: heading relative to the part's x axis.
+    """
+    pose = np.asarray(camera_pose, dtype=float)
+    px, py, yaw = (float(v) for v in part_xy_yaw)
+    c, s = math.cos(yaw), math.sin(yaw)
+    dx, dy = pose[..., 0] - px, pose[..., 1] - py
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, pose[..., 2] - part_top_z,
+                     wrap_angle(pose[..., 3] - yaw)], axis=-1)
 
 
 class MH5Sim:
@@ -66,11 +97,13 @@ class MH5Sim:
         self.model.vis.global_.offwidth = max(c.width, self.model.vis.global_.offwidth)
         self.model.vis.global_.offheight = max(c.height, self.model.vis.global_.offheight)
         self.model.cam(CAMERA_NAME).fovy[0] = c.fovy_deg
-        block = self.model.body('block')
-        bx, by, byaw = c.block_xy_yaw
-        block.pos[:] = (bx, by, PLATFORM_TOP_Z)
-        block.quat[:] = (math.cos(byaw / 2), 0.0, 0.0, math.sin(byaw / 2))
         self.data = mujoco.MjData(self.model)
+        self._part_mocap = int(self.model.body('block').mocapid[0])
+        self._distractor_mocap = [int(self.model.body(n).mocapid[0]) for n in DISTRACTORS]
+        self._distractor_geoms = [int(self.model.body(n).geomadr[0]) for n in DISTRACTORS]
+        self._platform_geom = self.model.geom('platform').id
+        self._part_xy_yaw = tuple(float(v) for v in c.block_xy_yaw)
+        self._part_present = True
         self.kin = CameraKinematics(self.model)
         self.rng = np.random.default_rng(c.seed)
         self._site = self.model.site(CAMERA_SITE).id
@@ -97,8 +130,84 @@ class MH5Sim:
 
     @property
     def block_xy_yaw(self):
-        """Block centre x, y (m) and yaw (rad)."""
+        """The part's nominal centre x, y (m) and yaw (rad): ``config.block_xy_yaw``."""
         return tuple(self.config.block_xy_yaw)
+
+    def part_pose(self):
+        """The part's current centre x, y (m) and yaw (rad) on the platform, base_link."""
+        return self._part_xy_yaw
+
+    @property
+    def part_present(self):
+        """False while the part is taken out of the scene (:meth:`remove_part`)."""
+        return self._part_present
+
+    def set_part_pose(self, x, y, yaw):
+        """Move the part at once to centre (x, y) (m) and ``yaw`` (rad), resting on the platform.
+
+        Raises ValueError for non-finite values or a centre off the platform's top.
+        """
+        values = np.array([x, y, yaw], dtype=float)
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f'part pose must be finite, got {values.tolist()}')
+        lo, hi = self.platform_bounds()
+        if not (lo[0] <= values[0] <= hi[0] and lo[1] <= values[1] <= hi[1]):
+            raise ValueError(f'part centre ({values[0]:.3f}, {values[1]:.3f}) is off the '
+                             f'platform {lo.tolist()}..{hi.tolist()}')
+        self._part_xy_yaw = (float(values[0]), float(values[1]), wrap_angle(values[2]))
+        self._part_present = True
+        self._apply_part()
+
+    def remove_part(self):
+        """Take the part out of the scene (it is parked under the floor)."""
+        self._part_present = False
+        self._apply_part()
+
+    def _apply_part(self):
+        x, y, yaw = self._part_xy_yaw
+        z = PLATFORM_TOP_Z if self._part_present else HIDDEN_Z
+        self.data.mocap_pos[self._part_mocap] = (x, y, z)
+        self.data.mocap_quat[self._part_mocap] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        mujoco.mj_forward(self.model, self.data)
+
+    def platform_bounds(self):
+        """(min, max) x, y corners (m) of the platform's top face."""
+        geom = self.model.geom('platform')
+        centre = self.model.body('platform').pos[:2] + geom.pos[:2]
+        half = geom.size[:2]
+        return centre - half, centre + half
+
+    def part_relative_camera_pose(self):
+        """Ground-truth camera pose in the part's frame (see :func:`part_relative_pose`)."""
+        return part_relative_pose(self.camera_pose(), self._part_xy_yaw, self.block_top_z)
+
+    def ground_point(self, u, v):
+        """(x, y) in base_link where pixel (u, v) of the camera meets the platform's top."""
+        k = self.intrinsics()
+        ray = self.data.site_xmat[self._site].reshape(3, 3) @ np.array(
+            [(u - k['cx']) / k['fx'], (v - k['cy']) / k['fy'], 1.0])
+        origin = self.data.site_xpos[self._site]
+        t = (PLATFORM_TOP_Z - origin[2]) / ray[2]
+        return (origin + t * ray)[:2]
+
+    def part_visibility(self, margin_px=0.0):
+        """Fraction (0..1) of the part's bounding-box corners inside the image (0 if removed)."""
+        if not self._part_present:
+            return 0.0
+        x, y, yaw = self._part_xy_yaw
+        c, s = math.cos(yaw), math.sin(yaw)
+        corners = PART_CORNERS @ np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]]) \
+            + np.array([x, y, PLATFORM_TOP_Z])
+        rot = self.data.site_xmat[self._site].reshape(3, 3)
+        local = (corners - self.data.site_xpos[self._site]) @ rot   # optical frame
+        k = self.intrinsics()
+        depth = local[:, 2]
+        with np.errstate(divide='ignore', invalid='ignore'):
+            u = k['fx'] * local[:, 0] / depth + k['cx']
+            v = k['fy'] * local[:, 1] / depth + k['cy']
+        inside = ((depth > 0) & (u >= margin_px) & (u <= k['width'] - 1 - margin_px)
+                  & (v >= margin_px) & (v <= k['height'] - 1 - margin_px))
+        return float(np.mean(inside))
 
     @property
     def block_top_z(self):
@@ -148,6 +257,7 @@ class MH5Sim:
 
     def reset(self):
         """Put the arm at the home pose, at rest, with a zero command."""
+        self._apply_part()
         self._hold(self.home_q)
 
     def in_workspace(self, pose, tol=1e-9):
@@ -238,30 +348,100 @@ class MH5Sim:
     def _read_appearance(self):
         m = self.model
         return _Appearance(m.light_pos.copy(), m.light_dir.copy(), m.light_diffuse.copy(),
-                           m.mat_rgba.copy(), m.vis.headlight.ambient.copy())
+                           m.mat_rgba.copy(), m.mat_texrepeat.copy(), m.geom_matid.copy(),
+                           m.geom_rgba.copy(), m.vis.headlight.ambient.copy())
 
     def reset_appearance(self):
-        """Undo :meth:`randomize_appearance`."""
+        """Undo :meth:`randomize_appearance`: the nominal lights, colours and surfaces."""
         m, a = self.model, self._appearance
         m.light_pos[:] = a.light_pos
         m.light_dir[:] = a.light_dir
         m.light_diffuse[:] = a.light_diffuse
         m.mat_rgba[:] = a.mat_rgba
+        m.mat_texrepeat[:] = a.mat_texrepeat
+        m.geom_matid[:] = a.geom_matid
+        m.geom_rgba[:] = a.geom_rgba
         m.vis.headlight.ambient[:] = a.headlight_ambient
 
-    def randomize_appearance(self, rng):
-        """Domain randomisation: light direction/intensity and small colour changes."""
+    def reset_scene(self):
+        """The nominal scene: appearance, no distractors, the part back at ``block_xy_yaw``."""
+        self.reset_appearance()
+        self._part_xy_yaw = tuple(float(v) for v in self.config.block_xy_yaw)
+        self._part_present = True
+        for mocap in self._distractor_mocap:
+            self.data.mocap_pos[mocap] = (0.0, 0.0, HIDDEN_Z)
+        self._apply_part()
+
+    def randomize_appearance(self, rng, variant='train'):
+        """Domain randomisation of lights, ambient, part and platform colours and surface.
+
+        ``variant`` 'train' or 'eval' picks disjoint platform surfaces (PLATFORM_MATERIALS).
+        Returns a plain dict of what was drawn.
+        """
+        if variant not in PLATFORM_MATERIALS:
+            raise ValueError(f'unknown scene variant {variant!r}; one of {SCENE_VARIANTS}')
         self.reset_appearance()
         m, a = self.model, self._appearance
-        key = m.light('key').id
-        m.light_pos[key] = a.light_pos[key] + rng.uniform(-0.25, 0.25, 3)
-        direction = a.light_dir[key] + rng.uniform(-0.25, 0.25, 3)
+        key, fill = m.light('key').id, m.light('fill').id
+        m.light_pos[key] = a.light_pos[key] + rng.uniform([-0.3, -0.5, -0.3], [0.3, 0.5, 0.4])
+        direction = np.append(rng.uniform(-0.6, 0.6, 2), -1.0)
         m.light_dir[key] = direction / np.linalg.norm(direction)
-        m.light_diffuse[:] = a.light_diffuse * rng.uniform(0.7, 1.3)
-        m.vis.headlight.ambient[:] = a.headlight_ambient * rng.uniform(0.7, 1.3)
-        for name in ('platform', 'metal'):
-            mid = m.material(name).id
-            m.mat_rgba[mid, :3] = np.clip(a.mat_rgba[mid, :3] + rng.uniform(-0.04, 0.04, 3), 0, 1)
+        tint = rng.uniform(0.94, 1.06, 3)
+        m.light_diffuse[key] = a.light_diffuse[key] * rng.uniform(0.4, 1.5) * tint
+        m.light_diffuse[fill] = a.light_diffuse[fill] * rng.uniform(0.3, 2.0) * tint
+        m.vis.headlight.ambient[:] = a.headlight_ambient * rng.uniform(0.4, 1.8) * tint
+        surface = str(rng.choice(PLATFORM_MATERIALS[variant]))
+        surface_id = m.material(surface).id
+        m.geom_matid[self._platform_geom] = surface_id
+        m.mat_texrepeat[surface_id] = a.mat_texrepeat[surface_id] * rng.uniform(0.7, 1.4, 2)
+        m.mat_rgba[surface_id, :3] = np.clip(rng.uniform(0.6, 1.3) * rng.uniform(0.95, 1.05, 3), 0, 1)
+        metal = m.material('metal').id
+        grey = rng.uniform(0.35, 0.85)
+        m.mat_rgba[metal, :3] = np.clip(grey * rng.uniform(0.95, 1.05, 3), 0, 1)
+        return {'variant': variant, 'platform_surface': surface,
+                'key_light_pos': m.light_pos[key].round(3).tolist(),
+                'key_light_dir': m.light_dir[key].round(3).tolist(),
+                'key_light_diffuse': m.light_diffuse[key].round(3).tolist(),
+                'ambient': m.vis.headlight.ambient.round(3).tolist(),
+                'part_rgb': m.mat_rgba[metal, :3].round(3).tolist(),
+                'platform_rgb': m.mat_rgba[surface_id, :3].round(3).tolist()}
+
+    def place_distractors(self, rng, count, keep_out=0.045):
+        """Put ``count`` distractor objects at random on the platform, >= ``keep_out`` m from
+        the part's centre, random yaw and grey-brown colour; the others are parked.
+
+        Returns [(name, x, y, yaw)] of those placed.
+        """
+        count = int(np.clip(count, 0, len(DISTRACTORS)))
+        lo, hi = self.platform_bounds()
+        part = np.array(self._part_xy_yaw[:2])
+        chosen = set(rng.choice(len(DISTRACTORS), count, replace=False).tolist())
+        placed = []
+        for i, (mocap, geom) in enumerate(zip(self._distractor_mocap, self._distractor_geoms)):
+            if i not in chosen:
+                self.data.mocap_pos[mocap] = (0.0, 0.0, HIDDEN_Z)
+                continue
+            centre = part + rng.uniform(-0.12, 0.12, 2)
+            for _ in range(20):
+                if np.linalg.norm(centre - part) >= keep_out:
+                    break
+                centre = part + rng.uniform(-0.12, 0.12, 2)
+            centre = np.clip(centre, lo + 0.01, hi - 0.01)
+            yaw = rng.uniform(-math.pi, math.pi)
+            self.data.mocap_pos[mocap] = (centre[0], centre[1], PLATFORM_TOP_Z)
+            self.data.mocap_quat[mocap] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+            self.model.geom_rgba[geom, :3] = rng.uniform(0.2, 0.8) * rng.uniform(0.9, 1.1, 3)
+            placed.append((DISTRACTORS[i], round(float(centre[0]), 4),
+                           round(float(centre[1]), 4), round(float(yaw), 3)))
+        mujoco.mj_forward(self.model, self.data)
+        return placed
+
+    def randomize_scene(self, rng, variant='train', max_distractors=len(DISTRACTORS)):
+        """:meth:`randomize_appearance` plus 0..``max_distractors`` distractors; a dict of the draw."""
+        drawn = self.randomize_appearance(rng, variant)
+        drawn['distractors'] = self.place_distractors(
+            rng, int(rng.integers(0, max_distractors + 1)))
+        return drawn
 
     def close(self):
         """Release the renderer (and its GL context)."""

@@ -48,6 +48,22 @@
          its top once (no repeat, so no aliasing of positions). -->
     <texture name="platform" type="2d" file="platform_texture.png"/>
     <material name="platform" texture="platform" texrepeat="1 1" specular="0.15" shininess="0.2"/>
+    <!-- Alternative platform surfaces for domain randomisation (MH5Sim.randomize_scene swaps the
+         platform geom's material). Training draws platform, platform_speckle, platform_checker
+         and platform_gradient; evaluation ("eval" variant) draws platform_eval only, which no
+         training image shows. -->
+    <texture name="platform_speckle" type="2d" builtin="flat" mark="random" random="0.04"
+             rgb1="0.50 0.50 0.49" rgb2="0.5 0.5 0.5" markrgb="0.66 0.65 0.62" width="512" height="512"/>
+    <material name="platform_speckle" texture="platform_speckle" texrepeat="1 1" specular="0.1"/>
+    <texture name="platform_checker" type="2d" builtin="checker" rgb1="0.52 0.52 0.50"
+             rgb2="0.44 0.44 0.43" width="512" height="512"/>
+    <material name="platform_checker" texture="platform_checker" texrepeat="6 5" specular="0.1"/>
+    <texture name="platform_gradient" type="2d" builtin="gradient" rgb1="0.60 0.58 0.55"
+             rgb2="0.30 0.31 0.33" width="256" height="256"/>
+    <material name="platform_gradient" texture="platform_gradient" texrepeat="1 1" specular="0.2"/>
+    <texture name="platform_eval" type="2d" builtin="flat" mark="cross" random="0.02"
+             rgb1="0.47 0.48 0.50" rgb2="0.47 0.48 0.50" markrgb="0.30 0.30 0.32" width="512" height="512"/>
+    <material name="platform_eval" texture="platform_eval" texrepeat="3 2" specular="0.15"/>
     <material name="metal" rgba="0.58 0.58 0.60 1" specular="0.7" shininess="0.7"/>
     <material name="camera" rgba="0.1 0.1 0.1 1"/>
   </asset>
@@ -64,14 +80,33 @@
       <geom name="platform" class="scene" type="box" size="0.30 0.24 0.025" material="platform"/>
     </body>
 
-    <!-- irregular metal block, about 55 x 33 mm, 12 mm tall at its highest; its body pose is
-         set by SimConfig.block_xy_yaw. Asymmetric in both axes so Rz is unambiguous. -->
-    <body name="block" pos="0.40 0 0.05">
+    <!-- irregular metal block (the part), about 55 x 33 mm, 12 mm tall at its highest; a mocap
+         body, so it can be moved at run time (MH5Sim.set_part_pose); its start pose is
+         SimConfig.block_xy_yaw. Asymmetric in both axes so Rz is unambiguous. -->
+    <body name="block" mocap="true" pos="0.40 0 0.05">
       <geom name="block_body" class="scene" type="box" pos="0 0 0.004" size="0.0275 0.0165 0.004" material="metal"/>
       <geom name="block_step" class="scene" type="box" pos="-0.014 0.003 0.010" size="0.0135 0.0135 0.002" material="metal"/>
       <geom name="block_boss" class="scene" type="cylinder" pos="0.016 -0.006 0.009" size="0.0065 0.003" material="metal"/>
       <geom name="block_rib" class="scene" type="box" pos="0.010 0.011 0.009" size="0.012 0.003 0.001" euler="0 0 0.35" material="metal"/>
       <geom name="block_chamfer" class="scene" type="box" pos="0.025 0.013 0.004" size="0.006 0.006 0.0041" euler="0 0 0.785" material="metal"/>
+    </body>
+
+    <!-- distractor objects for domain randomisation, parked under the floor until
+         MH5Sim.randomize_scene puts some of them on the platform -->
+    <body name="distractor_0" mocap="true" pos="0 0 -1">
+      <geom class="scene" type="capsule" size="0.004 0.018" euler="0 1.5708 0" pos="0 0 0.004" rgba="0.35 0.33 0.30 1"/>
+    </body>
+    <body name="distractor_1" mocap="true" pos="0 0 -1">
+      <geom class="scene" type="cylinder" size="0.009 0.004" pos="0 0 0.004" rgba="0.35 0.33 0.30 1"/>
+    </body>
+    <body name="distractor_2" mocap="true" pos="0 0 -1">
+      <geom class="scene" type="box" size="0.012 0.007 0.005" pos="0 0 0.005" rgba="0.35 0.33 0.30 1"/>
+    </body>
+    <body name="distractor_3" mocap="true" pos="0 0 -1">
+      <geom class="scene" type="capsule" size="0.002 0.045" euler="0 1.5708 0" pos="0 0 0.002" rgba="0.35 0.33 0.30 1"/>
+    </body>
+    <body name="distractor_4" mocap="true" pos="0 0 -1">
+      <geom class="scene" type="sphere" size="0.006" pos="0 0 0.006" rgba="0.35 0.33 0.30 1"/>
     </body>
 
     <body name="base_link">
