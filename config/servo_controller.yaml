@@ -1,22 +1,33 @@
 # Parameters of the servo_controller node (cnn_ibvs_ros.servo_controller_node).
 # Vectors are ordered [x, y, z, rz]; lengths in m, angles in rad, write floats (10.0, not 10).
+# Every value is bounded (see docs/safety.md); a value out of bounds is refused with the reason.
 /**/servo_controller:  # any namespace
   ros__parameters:
     # P gains lambda in 1/s: v = -gain * e.  Chosen by measurement with `cnn_ibvs demo` (README):
-    # per-frame gain gain/30 = 0.33 at 30 Hz estimates.  On a slower loop (estimates at f Hz or a
-    # frame of extra latency) keep gain <= 0.25 * f for no overshoot.
+    # per-frame gain gain/30 = 0.33 at 30 Hz estimates.  Bounded by 0.5 * estimate_rate.
     gains: [10.0, 10.0, 10.0, 10.0]
     # Per-axis speed limits, m/s for x, y, z and rad/s for rz; each axis is clamped on its own.
-    # The simulator's own clamps; lower them for a real arm near parts (and in MoveIt Servo).
+    # At most the simulator's clamps (0.25 m/s, 1.5 rad/s); lower them for a real arm near parts.
     max_speed: [0.25, 0.25, 0.25, 1.5]
     # Convergence: every |e| under these (0.5 mm, 0.5 mm, 0.5 mm, 0.2 deg) for converge_cycles
     # consecutive estimates; left again only when some |e| exceeds hysteresis * tolerance.
     tolerances: [0.0005, 0.0005, 0.0005, 0.0034906585039886592]
     converge_cycles: 5
     hysteresis: 2.0
-    # A current estimate older than this (s) is stale: one zero twist, state stale_input.
+    # An estimate older than this (s, wall and node time) is lost: after motion a latched fault
+    # (one zero twist) until ~/enable.  Between 2 / estimate_rate and 1.0 s.
     input_timeout: 0.3
-    watchdog_rate: 20.0
-    frame_id: base_link
+    estimate_rate: 30.0        # Hz the estimates come at: bounds gains and input_timeout
+    # Trust gate: the largest change between trusted estimates beyond the commanded motion
+    # (5 mm, 5 mm, 5 mm, 3 deg), and the poses the estimator was trained on (part frame).
+    jump_tolerance: [0.005, 0.005, 0.005, 0.05235987755982988]
+    trusted_min: [-0.06, -0.06, 0.20, -3.141592653589793]
+    trusted_max: [0.06, 0.06, 0.45, 3.141592653589793]
+    reference_frame: part      # frame of estimates and goal ('' = any, as long as they agree)
+    # camera_optical_frame (any reference frame), or base_link with base_link estimates.
+    command_frame: camera_optical_frame
+    delay_compensation: true   # predict the pose forward from the image stamp
+    watchdog_rate: 20.0        # Hz of wall time (>= 2 / input_timeout)
+    hardware_id: mh5           # hardware_id of the diagnostics status
     # false: the arm moves only after `ros2 service call /servo_controller/enable std_srvs/srv/SetBool "{data: true}"`.
     start_enabled: false

@@ -4,19 +4,23 @@ import math
 import numpy as np
 import pytest
 
-from cnn_ibvs_ros.servo_law import (ServoConfig, ServoController, ServoState, format_error,
-                                    proportional_velocity)
+from cnn_ibvs_ros.estimate import reference_to_optical
+from cnn_ibvs_ros.servo_law import (Sample, ServoConfig, ServoController, ServoState,
+                                    format_error, in_command_frame, proportional_velocity)
 
 GOAL = (0.40, 0.00, 0.35, 0.0)
+FRAME = 'part'
+WIDE = dict(trusted_min=(-10.0, -10.0, -10.0, -math.pi), trusted_max=(10.0, 10.0, 10.0, math.pi))
 
 
 def make(**overrides):
     """An enabled controller with a goal; gains 2 (1/s) unless overridden."""
-    fields = dict(gains=(2.0, 2.0, 2.0, 2.0), max_speed=(1.0, 1.0, 1.0, 1.0),
-                  tolerances=(0.001, 0.001, 0.001, 0.01), converge_cycles=3, input_timeout=0.5)
+    fields = dict(gains=(2.0, 2.0, 2.0, 2.0), max_speed=(0.25, 0.25, 0.25, 1.0),
+                  tolerances=(0.001, 0.001, 0.001, 0.01), converge_cycles=3, input_timeout=0.5,
+                  jump_tolerance=(0.05, 0.05, 0.05, 0.5), **WIDE)
     fields.update(overrides)
     ctrl = ServoController(ServoConfig(**fields), enabled=True)
-    ctrl.set_goal(GOAL)
+    ctrl.set_goal(GOAL, FRAME)
     return ctrl
 
 
@@ -24,9 +28,18 @@ def offset(dx=0.0, dy=0.0, dz=0.0, drz=0.0):
     return np.add(GOAL, (dx, dy, dz, drz))
 
 
+def est(pose, t=None, valid=True, frame=FRAME):
+    return Sample(np.asarray(pose, dtype=float), valid, frame, t)
+
+
+def feed(ctrl, t, pose, **kw):
+    """One estimate arriving at time t (wall = node clock), its image taken at t."""
+    return ctrl.update(t, est(pose, t, **kw))
+
+
 def test_velocity_is_minus_gain_times_error_per_dof():
     ctrl = make(gains=(1.0, 2.0, 3.0, 4.0))
-    out = ctrl.update(0.0, current=offset(0.01, -0.02, 0.03, 0.1))
+    out = feed(ctrl, 0.0, offset(0.01, -0.02, 0.03, 0.1))
     assert out.state is ServoState.SERVOING
     np.testing.assert_allclose(out.error, [0.01, -0.02, 0.03, 0.1], atol=1e-12)
     np.testing.assert_allclose(out.velocity, [-0.01, 0.04, -0.09, -0.4], atol=1e-12)
@@ -40,68 +53,177 @@ def test_each_axis_is_clamped_to_its_own_limit():
 
 def test_rz_error_wraps_across_pi():
     ctrl = make()
-    ctrl.set_goal((0.4, 0.0, 0.35, math.radians(179.0)))
-    out = ctrl.update(0.0, current=(0.4, 0.0, 0.35, math.radians(-179.0)))
+    ctrl.set_goal((0.4, 0.0, 0.35, math.radians(179.0)), FRAME)
+    out = feed(ctrl, 0.0, (0.4, 0.0, 0.35, math.radians(-179.0)))
     assert out.error[3] == pytest.approx(math.radians(2.0))
     assert out.velocity[3] == pytest.approx(-2.0 * math.radians(2.0))
 
 
+def test_command_goes_out_in_the_optical_frame_turned_by_the_heading():
+    ctrl = make()
+    ctrl.set_goal((0.4, 0.0, 0.35, 1.0), FRAME)
+    out = feed(ctrl, 0.0, (0.41, 0.0, 0.35, 1.1))
+    np.testing.assert_allclose(out.command, reference_to_optical(out.velocity, 1.1))
+    # heading 0: reference +x is the image's up (optical -y); heading 90 deg: the image's right
+    for heading, expected in ((0.0, [0.0, -0.1, 0.0, 0.0]), (math.pi / 2, [0.1, 0.0, 0.0, 0.0])):
+        np.testing.assert_allclose(
+            in_command_frame([0.1, 0, 0, 0], heading, 'camera_optical_frame'), expected,
+            atol=1e-12)
+
+
+def test_base_link_commands_only_with_base_link_estimates():
+    with pytest.raises(ValueError, match="needs reference_frame 'base_link'"):
+        ServoConfig(command_frame='base_link')
+    ctrl = make(command_frame='base_link', reference_frame='base_link')
+    ctrl.set_goal(GOAL, 'base_link')
+    out = feed(ctrl, 0.0, offset(0.01, drz=0.5), frame='base_link')
+    np.testing.assert_allclose(out.command, out.velocity)
+
+
+def test_one_command_per_estimate_and_one_zero_on_stop():
+    ctrl = make()
+    assert feed(ctrl, 0.0, offset(0.01)).command is not None
+    assert ctrl.update(0.1).command is None          # watchdog tick: nothing to send
+    ctrl.set_enabled(False)
+    out = ctrl.update(0.2)
+    assert out.state is ServoState.DISABLED and not out.command.any()
+    assert ctrl.update(0.3).command is None          # the zero goes out once
+
+
 def test_no_goal_gives_zero_velocity_and_reason():
-    ctrl = ServoController(ServoConfig(), enabled=True)
-    out = ctrl.update(0.0, current=GOAL)
+    ctrl = ServoController(ServoConfig(**WIDE, reference_frame=''), enabled=True)
+    out = feed(ctrl, 0.0, GOAL)
     assert out.state is ServoState.NO_GOAL and out.error is None
-    assert not out.velocity.any() and 'goal' in out.reason
-    ctrl.set_goal(offset(0.01))
-    assert ctrl.update(0.1, current=GOAL).state is ServoState.SERVOING
-    ctrl.set_goal(None)
-    assert ctrl.update(0.2, current=GOAL).state is ServoState.NO_GOAL
+    assert not out.velocity.any() and 'goal' in out.reason and out.command is None
+    ctrl.set_goal(offset(0.01), FRAME)
+    assert feed(ctrl, 0.1, GOAL).state is ServoState.SERVOING
 
 
 def test_idle_until_the_first_estimate():
-    ctrl = make()
-    out = ctrl.update(10.0)
+    out = make().update(10.0)
     assert out.state is ServoState.IDLE and not out.velocity.any()
 
 
-def test_watchdog_zeroes_velocity_on_stale_input_and_recovers():
+def test_stale_before_any_motion_is_not_latched():
+    ctrl = ServoController(ServoConfig(**WIDE, input_timeout=0.5), enabled=True)
+    feed(ctrl, 1.0, offset(0.01))                    # no goal yet: nothing commanded
+    ctrl.set_goal(GOAL, FRAME)
+    out = ctrl.update(1.6)
+    assert out.state is ServoState.STALE_INPUT and '0.60 s' in out.reason
+    assert feed(ctrl, 1.7, offset(0.01)).state is ServoState.SERVOING
+
+
+def test_input_lost_during_motion_latches_a_fault_until_enable():
     ctrl = make(input_timeout=0.5)
-    assert ctrl.update(1.0, current=offset(0.01)).velocity[0] < 0
+    assert feed(ctrl, 1.0, offset(0.01)).velocity[0] < 0
     assert ctrl.update(1.5).state is ServoState.SERVOING  # exactly at the timeout: still fresh
     out = ctrl.update(1.6)
-    assert out.state is ServoState.STALE_INPUT and not out.velocity.any()
-    assert '0.60 s' in out.reason and 'input_timeout 0.50 s' in out.reason
-    assert ctrl.update(1.7, current=offset(0.01)).state is ServoState.SERVOING
+    assert out.state is ServoState.FAULT and not out.command.any()
+    assert 'input lost' in out.reason and 'input_timeout 0.50 s' in out.reason
+    out = feed(ctrl, 1.7, offset(0.01))              # the source is back: still stopped
+    assert out.state is ServoState.FAULT and out.command is None
+    ctrl.set_enabled(True)
+    assert feed(ctrl, 1.8, offset(0.01)).state is ServoState.SERVOING
 
 
-def test_clock_jumping_back_counts_as_stale():
+def test_a_stopped_node_clock_is_caught_on_wall_time():
+    ctrl = make(input_timeout=0.3)
+    ctrl.update(10.0, est(offset(0.01), 5.0), ros_now=5.0)
+    assert ctrl.update(10.2, ros_now=5.0).state is ServoState.SERVOING
+    out = ctrl.update(10.4, ros_now=5.0)             # /clock stopped, wall time goes on
+    assert out.state is ServoState.FAULT and 'input lost' in out.reason
+
+
+@pytest.mark.parametrize('event, words', [
+    (lambda c: c.update(0.2, ros_now=0.05), 'clock jumped back'),
+    (lambda c: c.update(0.2, est(offset(0.01), 0.01), ros_now=0.2), 'image stamps went back'),
+    (lambda c: c.set_goal(None), 'goal disappeared'),
+    (lambda c: c.fault('pose estimator restarted'), 'pose estimator restarted'),
+])
+def test_source_restarts_latch_a_fault(event, words):
     ctrl = make()
-    ctrl.update(5.0, current=offset(0.01))
-    out = ctrl.update(1.0)
-    assert out.state is ServoState.STALE_INPUT and not out.velocity.any()
-    assert 'clock jumped back' in out.reason
+    ctrl.update(0.1, est(offset(0.01), 0.1), ros_now=0.1)
+    event(ctrl)
+    out = ctrl.update(0.25, est(offset(0.01), 0.25), ros_now=0.25)
+    assert out.state is ServoState.FAULT and words in out.reason
+    assert 'call ~/enable' in out.reason and not out.velocity.any()
+    assert ctrl.fault_reason
+    ctrl.set_enabled(True)
+    assert ctrl.fault_reason == ''
+
+
+def test_faults_before_any_motion_do_not_latch():
+    ctrl = make()
+    ctrl.fault('pose estimator restarted')
+    ctrl.set_goal(None)
+    assert feed(ctrl, 0.0, offset(0.01)).state is ServoState.NO_GOAL
+
+
+def test_invalid_estimates_stop_once_and_recover_with_the_convergence_rule():
+    ctrl = make(converge_cycles=2, delay_compensation=False)
+    assert feed(ctrl, 0.0, offset(0.002)).state is ServoState.SERVOING
+    out = feed(ctrl, 0.03, (math.nan,) * 4, valid=False)
+    assert out.state is ServoState.UNTRUSTED and 'marked invalid' in out.reason
+    assert not out.command.any() and out.error is None
+    assert feed(ctrl, 0.06, GOAL, valid=False).command is None   # zero once
+    states = [feed(ctrl, 0.09 + 0.03 * k, GOAL).state for k in range(2)]
+    assert states == [ServoState.SERVOING, ServoState.CONVERGED]  # counted afresh
+
+
+def test_estimates_outside_the_trusted_range_are_refused():
+    ctrl = make(trusted_min=(0.3, -0.1, 0.2, -0.5), trusted_max=(0.5, 0.1, 0.5, 0.5))
+    out = feed(ctrl, 0.0, offset(drz=0.6))
+    assert out.state is ServoState.UNTRUSTED and 'outside the trusted range on rz' in out.reason
+    assert feed(ctrl, 0.03, offset(drz=0.4)).state is ServoState.SERVOING
+
+
+def test_estimates_in_another_frame_are_refused():
+    out = feed(make(), 0.0, offset(0.01), frame='base_link')
+    assert out.state is ServoState.UNTRUSTED and "frame 'base_link'" in out.reason
+
+
+def test_a_jump_beyond_the_commanded_motion_is_refused_until_estimates_return():
+    ctrl = make(jump_tolerance=(0.005, 0.005, 0.005, 0.05), gains=(0.0, 0.0, 0.0, 0.0))
+    feed(ctrl, 0.0, offset(0.01))
+    for k in range(1, 4):                            # the same wrong pose again and again
+        out = feed(ctrl, 0.03 * k, offset(0.03))
+        assert out.state is ServoState.UNTRUSTED and 'jumped' in out.reason
+    assert feed(ctrl, 0.15, offset(0.012)).state is ServoState.SERVOING
+    ctrl.set_enabled(True)                           # re-enable accepts a new pose
+    assert feed(ctrl, 0.18, offset(0.03)).state is ServoState.SERVOING
+
+
+def test_motion_the_commands_explain_is_trusted():
+    ctrl = make(jump_tolerance=(0.002, 0.002, 0.002, 0.05), gains=(10.0, 10.0, 10.0, 10.0))
+    pose, t = offset(0.05), 0.0
+    for _ in range(10):                              # an ideal plant: the pose follows v
+        out = feed(ctrl, t, pose)
+        assert out.state is ServoState.SERVOING, out.reason
+        pose, t = pose + out.velocity * 0.033, t + 0.033
+    assert abs(out.error[0]) < 0.02
 
 
 def test_disable_and_enable():
     ctrl = make()
-    ctrl.update(0.0, current=offset(0.01))
+    feed(ctrl, 0.0, offset(0.01))
     ctrl.set_enabled(False)
-    out = ctrl.update(0.1, current=offset(0.01))
+    out = feed(ctrl, 0.1, offset(0.01))
     assert out.state is ServoState.DISABLED and not out.velocity.any()
     np.testing.assert_allclose(out.error, [0.01, 0, 0, 0], atol=1e-12)  # still reported
     ctrl.set_enabled(True)
-    assert ctrl.update(0.2, current=offset(0.01)).state is ServoState.SERVOING
+    assert feed(ctrl, 0.2, offset(0.01)).state is ServoState.SERVOING
 
 
 def test_disabled_by_default():
-    assert ServoController().update(0.0, current=GOAL).state is ServoState.DISABLED
+    assert ServoController().update(0.0, est(GOAL)).state is ServoState.DISABLED
 
 
 def test_convergence_needs_consecutive_cycles():
     ctrl = make(converge_cycles=3)
     small = offset(0.0005, -0.0005, 0.0002, 0.005)
-    states = [ctrl.update(0.1 * k, current=small).state for k in range(2)]
-    ctrl.update(0.2, current=offset(0.0015))  # one outlier resets the count
-    states += [ctrl.update(0.3 + 0.1 * k, current=small).state for k in range(3)]
+    states = [feed(ctrl, 0.1 * k, small).state for k in range(2)]
+    feed(ctrl, 0.2, offset(0.0015))  # one outlier resets the count
+    states += [feed(ctrl, 0.3 + 0.1 * k, small).state for k in range(3)]
     assert states == [ServoState.SERVOING] * 4 + [ServoState.CONVERGED]
     # a watchdog tick (no new estimate) neither counts nor drops convergence
     assert ctrl.update(0.6).converged
@@ -109,64 +231,71 @@ def test_convergence_needs_consecutive_cycles():
 
 def test_converged_keeps_commanding_the_small_p_velocity():
     ctrl = make(converge_cycles=1)
-    out = ctrl.update(0.0, current=offset(0.0008))
+    out = feed(ctrl, 0.0, offset(0.0008))
     assert out.converged and out.velocity[0] == pytest.approx(-2.0 * 0.0008)
 
 
 def test_hysteresis_keeps_converged_until_twice_the_tolerance():
-    ctrl = make(converge_cycles=1, hysteresis=2.0)
-    assert ctrl.update(0.0, current=offset(0.0005)).converged
-    assert ctrl.update(0.1, current=offset(0.0019)).state is ServoState.CONVERGED
-    assert ctrl.update(0.2, current=offset(drz=0.019)).converged
-    out = ctrl.update(0.3, current=offset(0.0021))
+    ctrl = make(converge_cycles=1, hysteresis=2.0, delay_compensation=False)
+    assert feed(ctrl, 0.0, offset(0.0005)).converged
+    assert feed(ctrl, 0.1, offset(0.0019)).state is ServoState.CONVERGED
+    assert feed(ctrl, 0.2, offset(drz=0.019)).converged
+    out = feed(ctrl, 0.3, offset(0.0021))
     assert out.state is ServoState.SERVOING and not out.converged
 
 
 @pytest.mark.parametrize('leave', [
     lambda c, t: c.set_enabled(False),
-    lambda c, t: c.set_goal(offset(0.05)),
+    lambda c, t: c.set_goal(offset(0.05), FRAME),
     lambda c, t: c.update(t + 1.0),  # stale
 ])
 def test_convergence_is_lost_when_servoing_is_interrupted(leave):
     ctrl = make(converge_cycles=1)
-    assert ctrl.update(0.0, current=GOAL).converged
+    assert feed(ctrl, 0.0, GOAL).converged
     leave(ctrl, 0.0)
     assert not ctrl.update(2.0).converged
 
 
 def test_same_goal_again_keeps_convergence():
     ctrl = make(converge_cycles=1)
-    ctrl.update(0.0, current=GOAL)
-    ctrl.set_goal(GOAL)
+    feed(ctrl, 0.0, GOAL)
+    ctrl.set_goal(GOAL, FRAME)
     assert ctrl.update(0.1).converged
 
 
 def test_config_changes_apply_on_the_next_update():
     ctrl = make()
-    ctrl.config = ServoConfig(gains=(0.0, 1.0, 1.0, 1.0))
-    assert ctrl.update(0.0, current=offset(0.01)).velocity[0] == 0.0
+    ctrl.config = ServoConfig(gains=(0.0, 1.0, 1.0, 1.0), reference_frame='', **WIDE)
+    assert feed(ctrl, 0.0, offset(0.01)).velocity[0] == 0.0
 
 
 @pytest.mark.parametrize('field, value, message', [
     ('gains', (1.0, -1.0, 1.0, 1.0), 'gains must be >= 0'),
+    ('gains', (16.0, 1.0, 1.0, 1.0), r'<= 0.5 \* estimate_rate = 15'),
     ('gains', (1.0, 1.0, 1.0), '4 values'),
     ('gains', 'abcd', 'list of 4 numbers'),
     ('max_speed', (0.1, 0.1, 0.0, 0.6), 'max_speed must be > 0'),
+    ('max_speed', (0.3, 0.1, 0.1, 0.6), "simulator's clamps"),
     ('tolerances', (0.001, 0.001, math.nan, 0.01), 'finite'),
     ('converge_cycles', 0, 'converge_cycles'),
     ('converge_cycles', 2.5, 'converge_cycles'),
     ('hysteresis', 0.5, 'hysteresis'),
     ('input_timeout', 0.0, 'input_timeout'),
+    ('input_timeout', 1e9, 'input_timeout must be > 0 and <= 1'),
+    ('input_timeout', 0.05, r'>= 2 / estimate_rate'),
+    ('estimate_rate', 0.0, 'estimate_rate'),
+    ('jump_tolerance', (0.1, 0.005, 0.005, 0.05), 'jump_tolerance'),
+    ('trusted_max', (0.06, 0.06, 0.10, math.pi), 'trusted_min must be below'),
+    ('command_frame', 'tool0', 'command_frame must be one of'),
 ])
 def test_bad_config_is_rejected_with_the_field_named(field, value, message):
     with pytest.raises(ValueError, match=message):
         ServoConfig(**{field: value})
 
 
-def test_non_finite_estimate_is_rejected():
-    ctrl = make()
+def test_non_finite_valid_estimate_is_rejected():
     with pytest.raises(ValueError, match='current pose'):
-        ctrl.update(0.0, current=(math.nan, 0.0, 0.3, 0.0))
+        make().update(0.0, est((math.nan, 0.0, 0.3, 0.0)))
 
 
 def test_format_error_uses_mm_and_degrees():
@@ -174,33 +303,36 @@ def test_format_error_uses_mm_and_degrees():
         'x +1.00 mm, y -2.00 mm, z +0.00 mm, rz +1.50 deg'
 
 
-def _simulate_loop(delay_frames, frames=40):
-    """Default law at 30 Hz on an integrator plant, commands applied ``delay_frames`` late."""
-    cfg = ServoConfig(max_speed=(10.0,) * 4)
+def _simulate_loop(delay_frames, compensate, frames=60):
+    """Default law at 30 Hz on an integrator plant; the command from image k acts from frame
+    k + delay_frames (the node's clock then reads that frame's time)."""
+    cfg = ServoConfig(delay_compensation=compensate, jump_tolerance=(0.05, 0.05, 0.05, 0.5),
+                      input_timeout=0.3, **WIDE)
     ctrl = ServoController(cfg, enabled=True)
-    ctrl.set_goal((0.0, 0.0, 0.0, 0.0))
-    dt, pose = 1.0 / 30.0, np.array([0.01, -0.01, 0.02, 0.3])
-    pending = [np.zeros(4)] * delay_frames
+    ctrl.set_goal((0.0, 0.0, 0.0, 0.0), FRAME)
+    dt, poses = 1.0 / 30.0, [np.array([0.01, -0.01, 0.02, 0.3])]
     history = []
-    for k in range(frames):
-        out = ctrl.update(k * dt, current=pose)
-        history.append(out.error)
-        pending.append(out.velocity)
-        pose = pose + pending.pop(0) * dt
+    for j in range(frames):
+        k = j - delay_frames                 # the image the controller has now
+        velocity = np.zeros(4)
+        if k >= 0:
+            out = ctrl.update(j * dt, est(poses[k], k * dt), ros_now=j * dt)
+            history.append(out.error)
+            velocity = out.velocity
+        poses.append(poses[-1] + velocity * dt)
     return np.array(history), out
 
 
-def test_default_gains_converge_without_overshoot_within_a_frame():
-    """Latency under a frame: e[k+1] = (1 - K) e[k], no overshoot, converged fast."""
-    history, out = _simulate_loop(delay_frames=0)
-    assert np.all(history * np.sign(history[0]) >= -1e-12)  # never crosses the goal
+@pytest.mark.parametrize('delay', [0, 1, 2])
+def test_delay_compensation_converges_without_overshoot(delay):
+    """The predictor keeps e[k+1] = (1 - K) e[k] with 0, 1 or 2 frames of latency."""
+    history, out = _simulate_loop(delay, compensate=True)
+    assert np.all(history * np.sign(history[0]) >= -1e-9)  # never crosses the goal
     assert out.converged
+    assert out.delay == pytest.approx(delay / 30.0)
 
 
-@pytest.mark.parametrize('delay', [1, 2])
-def test_default_gains_stay_stable_with_frames_of_delay(delay):
-    """A frame or two of extra latency (busy machine): overshoot stays small, still converges."""
-    history, out = _simulate_loop(delay_frames=delay, frames=60)
+def test_without_compensation_two_frames_of_delay_overshoot():
+    history, out = _simulate_loop(2, compensate=False)
     overshoot = np.max(-history * np.sign(history[0]), axis=0) / np.abs(history[0])
-    assert np.all(overshoot < (0.1 if delay == 1 else 0.45)), overshoot
-    assert out.converged
+    assert np.all(overshoot > 0.1), overshoot
