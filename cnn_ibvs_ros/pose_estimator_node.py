@@ -1,10 +1,15 @@
 """pose_estimator: the CNN as a ROS 2 node (one stream per image, shared weights).
 
-Subscribes ``camera/image_raw`` and publishes the network's pose of every frame it processes
-on ``pose_estimate/current``; the goal image's pose goes on ``pose_estimate/goal`` (latched).
-The goal comes from ``~/capture_goal`` (latest camera frame), the ``goal_image`` topic or the
-``goal_image_path`` parameter; ``~/clear_goal`` drops it and publishes an all-NaN pose on
-``pose_estimate/goal`` (latched), which consumers read as "no goal".
+Subscribes ``camera/image_raw`` and publishes the estimate of every frame it processes on
+``pose_estimate/current`` (geometry_msgs/PoseWithCovarianceStamped, stamped with the image's
+stamp; frame_id = the estimate's reference frame, ``part`` for part-relative models; infinite
+variances = invalid: the part is not (fully) in view, the pose is outside the trained range or
+the image is garbage, see :mod:`cnn_ibvs_ros.estimate`).  The goal image's pose goes on
+``pose_estimate/goal`` (PoseStamped, latched).  The goal comes from ``~/capture_goal`` (latest
+camera frame), the ``goal_image`` topic or the ``goal_image_path`` parameter; a goal image whose
+estimate is invalid is refused.  ``~/clear_goal`` drops it and publishes an all-NaN pose on
+``pose_estimate/goal`` (latched), which consumers read as "no goal"; so does every start-up, so
+a restarted estimator never leaves an old goal in force.
 
 Threading: subscription callbacks only store the newest message; one worker thread decodes,
 runs torch and publishes.  A frame arriving while the worker is busy replaces the pending one
@@ -18,14 +23,14 @@ from concurrent.futures import ThreadPoolExecutor
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 
 from cnn_ibvs_ros.node_main import run_node
 from cnn_ibvs_ros.checkpoint import CheckpointError, load_estimator
 from cnn_ibvs_ros.image_conversion import ImageConversionError, image_msg_to_rgb, load_image_file
-from cnn_ibvs_ros.msg_conversions import pose4_to_pose_stamped
+from cnn_ibvs_ros.msg_conversions import estimate_to_pose_cov_stamped, pose4_to_pose_stamped
 
 DEVICE_PATTERN = re.compile(r'auto|cpu|cuda(:\d+)?')
 DEVICE_CHOICES = 'auto, cpu, cuda, cuda:N'
@@ -38,6 +43,10 @@ IMAGE_QOS = QoSProfile(
     durability=qos_profile_sensor_data.durability)
 LATCHED_QOS = QoSProfile(
     depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class GoalRefused(Exception):
+    """A goal image whose estimate is invalid (no part in view, ...)."""
 
 
 def _format_pose(pose):
@@ -58,14 +67,14 @@ class PoseEstimatorNode(Node):
         torch_threads = self.get_parameter('torch_threads').value
         if torch_threads < 0:
             raise ValueError(f'parameter torch_threads={torch_threads}: must be >= 0')
-        self._frame_id = self.get_parameter('frame_id').value
-        if not self._frame_id:
-            raise ValueError('parameter frame_id must not be empty')
+        min_confidence = self.get_parameter('min_confidence').value
+        if not 0.0 < min_confidence < 1.0:
+            raise ValueError(f'parameter min_confidence={min_confidence}: must be in (0, 1)')
         self._lock = threading.Lock()
         self._stopping = False
         self._latest = None          # newest camera frame (for ~/capture_goal)
         self._pending = None         # newest frame not yet taken by the worker
-        self._counts = {'processed': 0, 'skipped': 0, 'bad': 0}
+        self._counts = {'processed': 0, 'invalid': 0, 'skipped': 0, 'bad': 0}
         self._goal_pose = None       # cached goal estimate, None = no goal
         self._goal_generation = 0    # bumped by every goal change, so stale jobs don't publish
         self._staged_goal = None     # (path, image) validated by the parameter callback
@@ -75,15 +84,20 @@ class PoseEstimatorNode(Node):
             initializer=self._init_worker, initargs=(torch_threads,))
         try:  # CheckpointError (file + problem) propagates: no model, no node.
             self._estimator = self._worker.submit(
-                load_estimator, self.get_parameter('model_path').value or None, device).result()
+                load_estimator, self.get_parameter('model_path').value or None, device,
+                min_confidence).result()
         except BaseException:
             self._worker.shutdown()
             raise
+        self._frame_id = self._estimator.reference_frame
         self.get_logger().info(
-            f'model loaded on {self._estimator.device}, input size {self._estimator.input_size}')
+            f'model loaded on {self._estimator.device}, input size {self._estimator.input_size}, '
+            f"estimates in frame '{self._frame_id}'")
 
-        self._current_pub = self.create_publisher(PoseStamped, 'pose_estimate/current', 1)
+        self._current_pub = self.create_publisher(
+            PoseWithCovarianceStamped, 'pose_estimate/current', 1)
         self._goal_pub = self.create_publisher(PoseStamped, 'pose_estimate/goal', LATCHED_QOS)
+        self._publish_no_goal()   # a (re)started estimator has no goal: say so, latched
         self._image_sub = self.create_subscription(
             Image, 'camera/image_raw', self._on_image, IMAGE_QOS)
         self.create_subscription(Image, 'goal_image', self._on_goal_image, 1)
@@ -113,8 +127,9 @@ class PoseEstimatorNode(Node):
             'CPU threads for torch on the worker; 0 = torch default', integer, True, '>= 0'))
         self.declare_parameter('goal_image_path', '', desc(
             "image file used as the goal; setting it (again) loads it; '' = none", string))
-        self.declare_parameter('frame_id', 'base_link', desc(
-            'frame_id of the published estimates', string, constraints='non-empty'))
+        self.declare_parameter('min_confidence', 0.5, desc(
+            'an estimate whose part-in-view confidence is below this is invalid',
+            ParameterType.PARAMETER_DOUBLE, True, 'in (0, 1)'))
 
     # ---------------------------------------------------------------- parameters
 
@@ -122,8 +137,6 @@ class PoseEstimatorNode(Node):
         """on-set callback: refuse bad values; a goal file is loaded here so errors can refuse."""
         self._staged_goal = None
         for param in params:
-            if param.name == 'frame_id' and not param.value:
-                return SetParametersResult(successful=False, reason='frame_id must not be empty')
             if param.name == 'goal_image_path' and param.value:
                 try:
                     self._staged_goal = (param.value, load_image_file(param.value))
@@ -134,9 +147,6 @@ class PoseEstimatorNode(Node):
 
     def _apply_parameters(self, params):
         """post-set callback: act on accepted values."""
-        for param in params:
-            if param.name == 'frame_id':
-                self._frame_id = param.value
         if self._staged_goal is not None:
             path, image = self._staged_goal
             self._staged_goal = None
@@ -175,14 +185,16 @@ class PoseEstimatorNode(Node):
                                    throttle_duration_sec=WARN_THROTTLE_S)
             return
         try:
-            pose = self._estimator.predict_one(image)
+            estimate = self._estimator.estimate(image)
         except Exception as exc:  # keep the worker alive whatever torch throws
             self.get_logger().error(f'inference failed: {exc!r}',
                                     throttle_duration_sec=WARN_THROTTLE_S)
             return
-        self._current_pub.publish(
-            pose4_to_pose_stamped(pose, msg.header.stamp, self._frame_id))
-        self._count('processed')
+        self._current_pub.publish(estimate_to_pose_cov_stamped(estimate, msg.header.stamp))
+        self._count('processed' if estimate.valid else 'invalid')
+        if not estimate.valid:
+            self.get_logger().warn(f'invalid estimate: {estimate.reason}',
+                                   throttle_duration_sec=WARN_THROTTLE_S)
 
     # ---------------------------------------------------------------- goal
 
@@ -195,10 +207,15 @@ class PoseEstimatorNode(Node):
 
     def _estimate_goal(self, image, source, stamp, generation):
         try:
-            pose = self._estimator.predict_one(image)
+            estimate = self._estimator.estimate_goal(image)
         except Exception as exc:
             self.get_logger().error(f'goal from {source} not set: inference failed: {exc!r}')
             raise
+        if not estimate.valid:
+            self.get_logger().error(f'goal from {source} refused: {estimate.reason}; '
+                                    f'the current goal is kept')
+            raise GoalRefused(estimate.reason)
+        pose = estimate.pose
         with self._lock:
             if generation != self._goal_generation:   # cleared or replaced meanwhile
                 return pose
@@ -233,6 +250,10 @@ class PoseEstimatorNode(Node):
         future = self._set_goal(image, 'captured camera frame', msg.header.stamp)
         try:
             pose = future.result(timeout=GOAL_WAIT_S)
+        except GoalRefused as exc:
+            response.success = False
+            response.message = f'goal refused, the current goal is kept: {exc}'
+            return response
         except Exception as exc:
             response.success = False
             response.message = f'goal estimate failed: {exc!r}'
@@ -246,13 +267,16 @@ class PoseEstimatorNode(Node):
             had_goal = self._goal_pose is not None
             self._goal_generation += 1
             self._goal_pose = None
-            # The latched all-NaN pose replaces the goal for current and late subscribers.
-            self._goal_pub.publish(pose4_to_pose_stamped(
-                [math.nan] * 4, self.get_clock().now().to_msg(), self._frame_id))
+            self._publish_no_goal()
         response.success = True
         response.message = 'goal cleared' if had_goal else 'there was no goal'
         self.get_logger().info(response.message)
         return response
+
+    def _publish_no_goal(self):
+        """The latched all-NaN pose: "no goal" for current and late subscribers."""
+        self._goal_pub.publish(pose4_to_pose_stamped(
+            [math.nan] * 4, self.get_clock().now().to_msg(), self._frame_id))
 
     # ---------------------------------------------------------------- state and shutdown
 
@@ -264,7 +288,8 @@ class PoseEstimatorNode(Node):
 
     @property
     def frame_counts(self):
-        """Counts of camera frames: processed, skipped (replaced while busy), bad (undecodable)."""
+        """Counts of camera frames: processed (valid estimate), invalid (estimate marked
+        invalid), skipped (replaced while busy), bad (undecodable)."""
         with self._lock:
             return dict(self._counts)
 

@@ -1,6 +1,7 @@
 # Parameters of the pose_estimator node (ros2 run cnn_ibvs_ros pose_estimator --ros-args
 # --params-file config/pose_estimator.yaml).  model_path, device and torch_threads are read
-# once at start-up; goal_image_path and frame_id can be changed at run time (ros2 param set).
+# once at start-up; goal_image_path can be changed at run time (ros2 param set).  The estimates'
+# frame_id is the model's reference frame: 'part' (part-relative models) or 'base_link'.
 /**/pose_estimator:  # any namespace
   ros__parameters:
     model_path: ''          # checkpoint (.pt); '' = the shipped model cnn_ibvs_ros/models/default.pt
@@ -9,4 +10,4 @@
                             # 1 is as fast for this small network and leaves the other cores to the
                             # camera driver / simulator; more threads add latency spikes on a busy CPU.
     goal_image_path: ''     # PNG/JPEG used as the goal image; '' = no goal until one is given
-    frame_id: base_link     # frame_id of pose_estimate/current and pose_estimate/goal
+    min_confidence: 0.5     # estimates whose part-in-view confidence is below this are invalid
