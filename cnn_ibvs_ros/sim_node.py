@@ -23,6 +23,7 @@ from cnn_ibvs_ros.image_conversion import rgb_to_image_msg
 from cnn_ibvs_ros.msg_conversions import (pose4_to_pose_stamped, pose_stamped_to_pose4,
                                           twist_stamped_to_twist4)
 from cnn_ibvs_ros.sim import MH5Sim, SimConfig
+from cnn_ibvs_ros.sim_tf import SimTf
 
 CAMERA_FRAME = 'camera_optical_frame'
 WARN_PERIOD = 5.0  # s, throttle of repeated warnings
@@ -86,6 +87,7 @@ class MH5SimNode(Node):
         config = SimConfig.from_dict(
             {name: self.get_parameter(name).value for name in SIM_PARAMETERS})
         self.sim = MH5Sim(config)
+        self._tf = SimTf(self)   # robot_description, /tf, /tf_static (docs/tf_and_description.md)
         self._rng = np.random.default_rng(config.seed)
         self._last_command_time = None
         self._warned_uncontrolled = False
@@ -200,6 +202,7 @@ class MH5SimNode(Node):
                             velocity=self.sim.joint_velocities().tolist())
         joints.header.stamp = stamp
         self._joint_pub.publish(joints)
+        self._tf.publish(stamp, self.sim)
         self._truth_pub.publish(
             pose4_to_pose_stamped(self.sim.camera_pose(), stamp, self._param('base_frame')))
 
