@@ -13,6 +13,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from cnn_ibvs_ros.estimate import BASE_FRAME
 from cnn_ibvs_ros.kinematics import CAMERA_SITE, JOINT_NAMES, CameraKinematics, pose4_from_site
 from cnn_ibvs_ros.pose import wrap_angle
 
@@ -253,6 +254,7 @@ class MH5Sim:
         self.data.ctrl[self._vel_act] = 0.0
         self._q_ref = np.array(q, dtype=float)
         self._command = np.zeros(4)
+        self._expires_at = None
         mujoco.mj_forward(self.model, self.data)
 
     def reset(self):
@@ -283,18 +285,30 @@ class MH5Sim:
         xyz = self.rng.uniform(self._ws_min, self._ws_max)
         return np.append(xyz, self.rng.uniform(-rz_range, rz_range))
 
-    def set_command(self, twist):
-        """Set the Cartesian command (vx, vy, vz, wz); it is clamped to the speed limits."""
+    def set_command(self, twist, frame=BASE_FRAME, expires_at=None):
+        """Set the Cartesian command (vx, vy, vz, wz) in ``frame``; clamped to the speed limits.
+
+        ``frame`` is ``base_link`` or ``camera_optical_frame``; an optical-frame command is turned
+        into base_link with the camera's current rotation (linear velocity R v, yaw rate the
+        base-z part of the turn about optical z).  From sim time ``expires_at`` on (checked every
+        physics step) the command is zero: a command that is not renewed halts the arm.
+        """
         twist = np.asarray(twist, dtype=float)
         if twist.shape != (4,) or not np.all(np.isfinite(twist)):
             raise ValueError(f'a command is 4 finite numbers (vx, vy, vz, wz), got {twist.tolist()}')
+        if frame == CAMERA_SITE:
+            rot = self.data.site_xmat[self._site].reshape(3, 3)
+            twist = np.append(rot @ twist[:3], rot[2, 2] * twist[3])
+        elif frame != BASE_FRAME:
+            raise ValueError(f"a command frame is '{BASE_FRAME}' or '{CAMERA_SITE}', got {frame!r}")
         lin = self.config.max_linear_speed
         ang = self.config.max_angular_speed
         self._command = np.clip(twist, [-lin, -lin, -lin, -ang], [lin, lin, lin, ang])
+        self._expires_at = None if expires_at is None else float(expires_at)
 
     @property
     def command(self):
-        """The command in force after clamping."""
+        """The command in force (base_link, after clamping; zero once expired)."""
         return self._command.copy()
 
     def _limit_to_workspace(self, pos, linear):
@@ -323,6 +337,9 @@ class MH5Sim:
         """Advance the physics ``n`` steps, tracking the current command."""
         dt = self.timestep
         for _ in range(n):
+            if self._expires_at is not None and self.data.time >= self._expires_at - 1e-9:
+                self._command = np.zeros(4)
+                self._expires_at = None
             q = self._q_ref
             pos = self.kin.site_frame(q)[0]
             linear = self._limit_to_workspace(pos, self._command[:3])

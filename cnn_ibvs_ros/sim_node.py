@@ -22,6 +22,7 @@ from cnn_ibvs_ros.node_main import run_node
 from cnn_ibvs_ros.image_conversion import rgb_to_image_msg
 from cnn_ibvs_ros.msg_conversions import (pose4_to_pose_stamped, pose_stamped_to_pose4,
                                           twist_stamped_to_twist4)
+from cnn_ibvs_ros.estimate import BASE_FRAME
 from cnn_ibvs_ros.sim import MH5Sim, SimConfig
 from cnn_ibvs_ros.sim_tf import SimTf
 
@@ -32,6 +33,18 @@ WARN_PERIOD = 5.0  # s, throttle of repeated warnings
 def _stamp(seconds):
     sec, nanosec = divmod(int(round(seconds * 1e9)), 1_000_000_000)
     return Time(sec=sec, nanosec=nanosec)
+
+
+def _timing_problem(camera_rate, command_timeout):
+    """Why a command_timeout does not suit the camera rate (the halt needs it short), or None."""
+    if not (isinstance(camera_rate, (int, float)) and isinstance(command_timeout, (int, float))):
+        return None                 # the type checks report it
+    top = 3.0 / camera_rate
+    if not 0.0 < command_timeout <= top:
+        return (f'command_timeout must be > 0 and <= 3 camera periods = {top:g} s at '
+                f'{camera_rate:g} Hz (longer lets a dead controller move the arm), '
+                f'got {command_timeout!r}')
+    return None
 
 
 def camera_info_msg(intrinsics, stamp, frame_id):
@@ -65,7 +78,8 @@ SIM_PARAMETERS = {
 # name -> (default, description); may be changed at run time.
 RUN_PARAMETERS = {
     'camera_rate': (30.0, 'camera frames and physics chunks per second of wall time (Hz)'),
-    'command_timeout': (0.1, 'a command older than this (s, sim time) halts the arm'),
+    'command_timeout': (0.05, 'a command halts the arm this long (s, sim time, at most 3 '
+                        'camera periods) after its stamp (unstamped: its arrival)'),
     'base_frame': ('base_link', 'frame of cmd_twist, the ground truth and ~/teleport'),
     'random_rz_deg': (30.0, 'largest |Rz| (deg) chosen by ~/teleport_random'),
 }
@@ -83,13 +97,15 @@ class MH5SimNode(Node):
                 description=text + ' (read at start-up)', read_only=True))
         for name, (default, text) in RUN_PARAMETERS.items():
             self.declare_parameter(name, default, ParameterDescriptor(description=text))
+        problem = _timing_problem(self._param('camera_rate'), self._param('command_timeout'))
+        if problem:
+            raise ValueError(f'mh5_sim: invalid parameter: {problem}')
         self.add_on_set_parameters_callback(self._on_set_parameters)
         config = SimConfig.from_dict(
             {name: self.get_parameter(name).value for name in SIM_PARAMETERS})
         self.sim = MH5Sim(config)
         self._tf = SimTf(self)   # robot_description, /tf, /tf_static (docs/tf_and_description.md)
         self._rng = np.random.default_rng(config.seed)
-        self._last_command_time = None
         self._warned_uncontrolled = False
         self._camera_info = camera_info_msg(self.sim.intrinsics(), Time(), CAMERA_FRAME)
 
@@ -122,6 +138,11 @@ class MH5SimNode(Node):
                 return SetParametersResult(successful=False, reason='camera_rate must be <= 1000 Hz')
             if p.name == 'base_frame' and not str(p.value):
                 return SetParametersResult(successful=False, reason='base_frame must not be empty')
+        proposed = {p.name: p.value for p in params}
+        problem = _timing_problem(proposed.get('camera_rate', self._param('camera_rate')),
+                                  proposed.get('command_timeout', self._param('command_timeout')))
+        if problem:
+            return SetParametersResult(successful=False, reason=problem)
         for p in params:
             if p.name == 'camera_rate' and hasattr(self, '_timer'):
                 self._timer.timer_period_ns = int(1e9 / p.value)
@@ -130,10 +151,12 @@ class MH5SimNode(Node):
     # -- inputs --------------------------------------------------------------------------
     def _on_command(self, msg):
         frame = msg.header.frame_id
-        if frame not in ('', self._param('base_frame')):
+        if frame in ('', self._param('base_frame')):
+            frame = BASE_FRAME
+        elif frame != CAMERA_FRAME:
             self.get_logger().warn(
-                f"cmd_twist rejected: frame_id '{frame}', expected '{self._param('base_frame')}'",
-                throttle_duration_sec=WARN_PERIOD)
+                f"cmd_twist rejected: frame_id '{frame}', expected '{self._param('base_frame')}' "
+                f"or '{CAMERA_FRAME}'", throttle_duration_sec=WARN_PERIOD)
             return
         twist = twist_stamped_to_twist4(msg)
         extra = (msg.twist.angular.x, msg.twist.angular.y)
@@ -145,8 +168,33 @@ class MH5SimNode(Node):
             self._warned_uncontrolled = True
             self.get_logger().warn('cmd_twist: only linear x/y/z and angular z are controllable; '
                                    'angular x/y are ignored (the camera is held looking down)')
-        self.sim.set_command(twist)
-        self._last_command_time = self.sim.time
+        expires_at = self._expiry(msg.header.stamp)
+        if expires_at is not None:
+            self.sim.set_command(twist, frame=frame, expires_at=expires_at)
+
+    def _expiry(self, stamp):
+        """Sim time at which a command with ``stamp`` stops, or None (refused, with a warning).
+
+        The deadline is carried by the command: its stamp + command_timeout, so a command that
+        sat in a queue is not applied for longer than one that came at once.  Unstamped commands
+        (``ros2 topic pub``) count from their arrival.
+        """
+        now, timeout = self.sim.time, self._param('command_timeout')
+        stamped = stamp.sec + stamp.nanosec * 1e-9
+        if stamped == 0.0:
+            return now + timeout
+        if stamped > now + 1.0 / self._param('camera_rate'):
+            self.get_logger().warn(
+                f'cmd_twist rejected: stamped {stamped - now:.3f} s ahead of the simulator clock '
+                f'(its publisher is not on /clock time, use_sim_time, or it predates a restart)',
+                throttle_duration_sec=WARN_PERIOD)
+            return None
+        if stamped + timeout <= now:
+            self.get_logger().warn(
+                f'cmd_twist rejected: expired on arrival, stamped {1e3 * (now - stamped):.0f} ms '
+                f'ago (command_timeout {1e3 * timeout:.0f} ms)', throttle_duration_sec=WARN_PERIOD)
+            return None
+        return min(stamped, now) + timeout
 
     def _on_teleport(self, msg):
         if msg.header.frame_id not in ('', self._param('base_frame')):
@@ -160,13 +208,11 @@ class MH5SimNode(Node):
         except ValueError as exc:
             self.get_logger().warn(f'teleport refused: {exc}')
             return False, str(exc)
-        self._last_command_time = None
         self._publish_state()
         return True, f'camera at {np.round(pose, 4).tolist()}'
 
     def _on_reset(self, request, response):
         self.sim.reset()
-        self._last_command_time = None
         self._publish_state()
         response.success = True
         response.message = f'home: camera at {np.round(self.sim.camera_pose(), 4).tolist()}'
@@ -181,10 +227,6 @@ class MH5SimNode(Node):
     def _tick(self):
         if not self.context.ok():      # shutting down (Ctrl-C): publishing would raise
             return
-        timeout = self._param('command_timeout')
-        if self._last_command_time is not None and self.sim.time - self._last_command_time > timeout:
-            self.sim.set_command(np.zeros(4))
-            self._last_command_time = None
         self.sim.advance(1.0 / self._param('camera_rate'))
         self._publish_state()
 

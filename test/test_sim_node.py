@@ -33,9 +33,12 @@ def rig(ros_context, executor):
     return sim, probe, got, cmd
 
 
-def _twist(probe, vx=0.0, vy=0.0, vz=0.0, wz=0.0, frame='base_link'):
+def _twist(probe, vx=0.0, vy=0.0, vz=0.0, wz=0.0, frame='base_link', stamp=None):
+    """A command; ``stamp`` in s of sim time (None: unstamped, it expires from its arrival)."""
     msg = TwistStamped()
-    msg.header.stamp = probe.get_clock().now().to_msg()
+    if stamp is not None:
+        msg.header.stamp.sec, ns = divmod(int(round(stamp * 1e9)), 10**9)
+        msg.header.stamp.nanosec = ns
     msg.header.frame_id = frame
     msg.twist.linear.x, msg.twist.linear.y, msg.twist.linear.z = vx, vy, vz
     msg.twist.angular.z = wz
@@ -79,7 +82,7 @@ def test_stale_command_halts_the_arm(rig, spin):
     assert spin(lambda: len(got['truth']) >= 1)
     cmd.publish(_twist(probe, vx=0.05))
     assert spin(lambda: sim.sim.command[0] > 0)
-    # no further commands: after command_timeout (0.1 s of sim time) the arm must stop
+    # no further commands: after command_timeout (0.05 s of sim time) the arm must stop
     t = sim.sim.time
     assert spin(lambda: sim.sim.time > t + 0.3)
     assert np.all(sim.sim.command == 0)
@@ -89,15 +92,37 @@ def test_stale_command_halts_the_arm(rig, spin):
     np.testing.assert_allclose(sim.sim.camera_pose(), before, atol=2e-4)
 
 
-@pytest.mark.parametrize('bad', [dict(vx=math.nan), dict(wz=math.inf), dict(vx=0.05, frame='tool0')])
-def test_bad_commands_are_rejected(rig, spin, bad):
+def test_optical_frame_commands_are_turned_into_base_link(rig, spin):
     sim, probe, got, cmd = rig
     assert spin(lambda: len(got['truth']) >= 1)
-    n = len(got['truth'])
+    cmd.publish(_twist(probe, vz=0.05, wz=0.3, frame='camera_optical_frame'))
+    assert spin(lambda: sim.sim.command.any())
+    np.testing.assert_allclose(sim.sim.command, [0.0, 0.0, -0.05, -0.3], atol=1e-4)  # looks down
+
+
+def test_a_command_stamped_on_sim_time_expires_from_its_stamp(rig, spin):
+    sim, probe, got, cmd = rig
+    assert spin(lambda: len(got['truth']) >= 2)
+    start, t0 = sim.sim.camera_pose(), sim.sim.time
+    cmd.publish(_twist(probe, vx=0.1, stamp=t0))
+    assert spin(lambda: sim.sim.time > t0 + 0.3)
+    assert not sim.sim.command.any()
+    moved = sim.sim.camera_pose()[0] - start[0]
+    assert 0.0 < moved < 0.1 * 0.05 + 1.5e-3      # at most command_timeout of motion
+
+
+@pytest.mark.parametrize('bad', [dict(vx=math.nan), dict(wz=math.inf), dict(vx=0.05, frame='tool0'),
+                                 dict(vx=0.05, stamp=1e9),        # wall-clock stamp: not sim time
+                                 dict(vx=0.05, stamp=1e-3)])      # expired on arrival
+def test_bad_commands_are_rejected(rig, spin, bad):
+    sim, probe, got, cmd = rig
+    assert spin(lambda: sim.sim.time > 0.2)        # so that a stamp of 1 ms is long expired
+    n, start = len(got['truth']), sim.sim.camera_pose()
     for _ in range(3):
         cmd.publish(_twist(probe, **bad))
     assert spin(lambda: len(got['truth']) > n + 3)
     assert np.all(sim.sim.command == 0)
+    np.testing.assert_allclose(sim.sim.camera_pose(), start, atol=1e-4)   # never moved
 
 
 def test_reset_teleport_and_random_teleport(rig, spin):
@@ -121,4 +146,7 @@ def test_bad_parameters_are_refused(rig):
     sim = rig[0]
     result = sim.set_parameters([Parameter('camera_rate', value=-5.0)])[0]
     assert not result.successful and 'positive' in result.reason
-    assert sim.set_parameters([Parameter('command_timeout', value=0.25)])[0].successful
+    for name, value in (('command_timeout', 1e9), ('camera_rate', 100.0)):   # > 3 periods
+        result = sim.set_parameters([Parameter(name, value=value)])[0]
+        assert not result.successful and '3 camera periods' in result.reason
+    assert sim.set_parameters([Parameter('command_timeout', value=0.06)])[0].successful
