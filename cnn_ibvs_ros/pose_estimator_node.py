@@ -29,11 +29,13 @@ from std_srvs.srv import Trigger
 
 from cnn_ibvs_ros.node_main import run_node
 from cnn_ibvs_ros.checkpoint import CheckpointError, load_estimator
+from cnn_ibvs_ros.classical import ClassicalEstimator
 from cnn_ibvs_ros.image_conversion import ImageConversionError, image_msg_to_rgb, load_image_file
 from cnn_ibvs_ros.msg_conversions import estimate_to_pose_cov_stamped, pose4_to_pose_stamped
 
 DEVICE_PATTERN = re.compile(r'auto|cpu|cuda(:\d+)?')
 DEVICE_CHOICES = 'auto, cpu, cuda, cuda:N'
+METHODS = ('cnn', 'orb')
 GOAL_WAIT_S = 30.0          # how long ~/capture_goal waits for the goal's estimate
 WARN_THROTTLE_S = 5.0
 
@@ -67,6 +69,9 @@ class PoseEstimatorNode(Node):
         torch_threads = self.get_parameter('torch_threads').value
         if torch_threads < 0:
             raise ValueError(f'parameter torch_threads={torch_threads}: must be >= 0')
+        if self.get_parameter('method').value not in METHODS:
+            raise ValueError(f"parameter method='{self.get_parameter('method').value}': must be "
+                             f"one of {', '.join(METHODS)}")
         min_confidence = self.get_parameter('min_confidence').value
         if not 0.0 < min_confidence < 1.0:
             raise ValueError(f'parameter min_confidence={min_confidence}: must be in (0, 1)')
@@ -83,16 +88,19 @@ class PoseEstimatorNode(Node):
             max_workers=1, thread_name_prefix='pose_estimator_worker',
             initializer=self._init_worker, initargs=(torch_threads,))
         try:  # CheckpointError (file + problem) propagates: no model, no node.
-            self._estimator = self._worker.submit(
+            cnn = self._worker.submit(
                 load_estimator, self.get_parameter('model_path').value or None, device,
                 min_confidence).result()
         except BaseException:
             self._worker.shutdown()
             raise
-        self._frame_id = self._estimator.reference_frame
         self.get_logger().info(
-            f'model loaded on {self._estimator.device}, input size {self._estimator.input_size}, '
-            f"estimates in frame '{self._frame_id}'")
+            f'model loaded on {cnn.device}, input size {cnn.input_size}, '
+            f"estimates in frame '{cnn.reference_frame}'")
+        self._estimators = {'cnn': cnn, 'orb': ClassicalEstimator(
+            goal_depth=self.get_parameter('orb_goal_depth').value)}
+        self._estimator = self._estimators[self.get_parameter('method').value]
+        self._frame_id = self._estimator.reference_frame
 
         self._current_pub = self.create_publisher(
             PoseWithCovarianceStamped, 'pose_estimate/current', 1)
@@ -130,6 +138,13 @@ class PoseEstimatorNode(Node):
         self.declare_parameter('min_confidence', 0.5, desc(
             'an estimate whose part-in-view confidence is below this is invalid',
             ParameterType.PARAMETER_DOUBLE, True, 'in (0, 1)'))
+        self.declare_parameter('method', 'cnn', desc(
+            'estimator: cnn (the network, part-relative) or orb (the classical baseline: ORB '
+            'matches + RANSAC similarity against the goal image); a change clears the goal',
+            string, constraints='one of: ' + ', '.join(METHODS)))
+        self.declare_parameter('orb_goal_depth', 0.31, desc(
+            'method orb: distance (m) from the goal camera to the platform plane; scales the '
+            'translation estimates', ParameterType.PARAMETER_DOUBLE, constraints='in (0.05, 2]'))
 
     # ---------------------------------------------------------------- parameters
 
@@ -137,6 +152,12 @@ class PoseEstimatorNode(Node):
         """on-set callback: refuse bad values; a goal file is loaded here so errors can refuse."""
         self._staged_goal = None
         for param in params:
+            if param.name == 'method' and param.value not in METHODS:
+                return SetParametersResult(
+                    successful=False, reason=f'method must be one of {", ".join(METHODS)}')
+            if param.name == 'orb_goal_depth' and not 0.05 < param.value <= 2.0:
+                return SetParametersResult(
+                    successful=False, reason='orb_goal_depth must be in (0.05, 2] m')
             if param.name == 'goal_image_path' and param.value:
                 try:
                     self._staged_goal = (param.value, load_image_file(param.value))
@@ -147,6 +168,11 @@ class PoseEstimatorNode(Node):
 
     def _apply_parameters(self, params):
         """post-set callback: act on accepted values."""
+        for param in params:
+            if param.name == 'orb_goal_depth':
+                self._worker.submit(self._estimators['orb'].set_goal_depth, param.value)
+            if param.name == 'method' and self._estimators[param.value] is not self._estimator:
+                self._worker.submit(self._switch_method, param.value).result()
         if self._staged_goal is not None:
             path, image = self._staged_goal
             self._staged_goal = None
@@ -212,8 +238,14 @@ class PoseEstimatorNode(Node):
             self.get_logger().error(f'goal from {source} not set: inference failed: {exc!r}')
             raise
         if not estimate.valid:
+            kept = getattr(self._estimator, 'has_goal', True)   # orb drops its old goal
+            if not kept:
+                with self._lock:
+                    self._goal_generation += 1
+                    self._goal_pose = None
+                    self._publish_no_goal()
             self.get_logger().error(f'goal from {source} refused: {estimate.reason}; '
-                                    f'the current goal is kept')
+                                    f"{'the current goal is kept' if kept else 'no goal now'}")
             raise GoalRefused(estimate.reason)
         pose = estimate.pose
         with self._lock:
@@ -252,7 +284,7 @@ class PoseEstimatorNode(Node):
             pose = future.result(timeout=GOAL_WAIT_S)
         except GoalRefused as exc:
             response.success = False
-            response.message = f'goal refused, the current goal is kept: {exc}'
+            response.message = f'goal refused: {exc}'
             return response
         except Exception as exc:
             response.success = False
@@ -272,6 +304,17 @@ class PoseEstimatorNode(Node):
         response.message = 'goal cleared' if had_goal else 'there was no goal'
         self.get_logger().info(response.message)
         return response
+
+    def _switch_method(self, method):
+        """Worker: make ``method`` the estimator; the goal is cleared (it was another's)."""
+        with self._lock:
+            self._goal_generation += 1
+            self._goal_pose = None
+            self._estimator = self._estimators[method]
+            self._frame_id = self._estimator.reference_frame
+            self._publish_no_goal()
+        self.get_logger().info(f"method {method}: estimates in frame '{self._frame_id}'; "
+                               f'goal cleared, set a new one')
 
     def _publish_no_goal(self):
         """The latched all-NaN pose: "no goal" for current and late subscribers."""

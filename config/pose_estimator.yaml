@@ -11,3 +11,5 @@
                             # camera driver / simulator; more threads add latency spikes on a busy CPU.
     goal_image_path: ''     # PNG/JPEG used as the goal image; '' = no goal until one is given
     min_confidence: 0.5     # estimates whose part-in-view confidence is below this are invalid
+    method: cnn             # cnn (the network) | orb (classical baseline: ORB + RANSAC vs the goal image)
+    orb_goal_depth: 0.31    # method orb: goal camera's distance to the platform plane (m)
