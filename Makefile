@@ -4,7 +4,8 @@
 # Users with ROS 2 Jazzy installed use colcon instead (see README.md).
 
 PYTHON ?= python3
-VENV   ?= .venv
+# One venv per interpreter: `make test PYTHON=python3.12` builds and uses .venv-python3.12.
+VENV   ?= $(if $(filter python3,$(PYTHON)),.venv,.venv-$(notdir $(PYTHON)))
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 # Isolate DDS: a random domain per run, discovery on this machine only.

@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 
 from cnn_ibvs_ros.estimate import BASE_FRAME
+from cnn_ibvs_ros.gl_preload import preload_before_gl
 from cnn_ibvs_ros.kinematics import CAMERA_SITE, JOINT_NAMES, CameraKinematics, pose4_from_site
 from cnn_ibvs_ros.pose import wrap_angle
 
@@ -113,6 +114,7 @@ class MH5Sim:
         self._ws_min = np.array(c.workspace_min, dtype=float)
         self._ws_max = np.array(c.workspace_max, dtype=float)
         self._appearance = self._read_appearance()
+        preload_before_gl()   # triton before the first GL context, or a later import crashes
         self._renderer = mujoco.Renderer(self.model, c.height, c.width) if render else None
         self.home_q = np.radians(c.home_joints_deg)
         self._command = np.zeros(4)
