@@ -10,7 +10,8 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 # Isolate DDS: a random domain per run, discovery on this machine only.
 ROS_ENV = ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(shuf -i 1-100 -n 1)} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
-          AMENT_PREFIX_PATH=$(abspath $(VENV)) MUJOCO_GL=$${MUJOCO_GL:-egl}
+          AMENT_PREFIX_PATH=$(abspath $(VENV)) MUJOCO_GL=$${MUJOCO_GL:-egl} \
+          FASTRTPS_DEFAULT_PROFILES_FILE=$${FASTRTPS_DEFAULT_PROFILES_FILE:-$(abspath config/fastdds_profile.xml)}
 
 .PHONY: venv demo test bench clean
 

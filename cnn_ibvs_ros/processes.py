@@ -2,7 +2,9 @@
 
 The ROS-free counterpart of ``launch/servo.launch.py`` for machines without ``ros2 launch``:
 each node runs in its own Python process with ``--ros-args``, its ``config/<node>.yaml`` and
-any overrides, so the processes talk over DDS exactly as under launch.
+any overrides, so the processes talk over DDS exactly as under launch.  Like the launch file,
+it gives every node the package's Fast DDS profile (:func:`dds_environment`) unless the
+environment already names one.
 """
 import json
 import os
@@ -13,6 +15,8 @@ import tempfile
 from pathlib import Path
 
 PACKAGE = 'cnn_ibvs_ros'
+PROFILE_VARIABLE = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+PROFILE_FILE = 'fastdds_profile.xml'
 NODE_MODULES = {
     'mh5_sim': 'cnn_ibvs_ros.sim_node',
     'pose_estimator': 'cnn_ibvs_ros.pose_estimator_node',
@@ -31,6 +35,14 @@ def config_dir():
     except (PackageNotFoundError, OSError) as exc:
         raise FileNotFoundError(f'cannot find the {PACKAGE} config/ folder: no source tree next '
                                 f'to {Path(__file__).parent} and not installed ({exc})') from None
+
+
+def dds_environment(env=None):
+    """``env`` (default os.environ) with FASTRTPS_DEFAULT_PROFILES_FILE set to the package's
+    ``config/fastdds_profile.xml`` (64 MB shared-memory segment, UDP kept) unless already set."""
+    env = dict(os.environ if env is None else env)
+    env.setdefault(PROFILE_VARIABLE, str(config_dir() / PROFILE_FILE))
+    return env
 
 
 def _ros_value(value):
@@ -62,7 +74,7 @@ class NodeProcess:
         log_dir.mkdir(parents=True, exist_ok=True)
         self.log_path = log_dir / f'{name}.log'
         self._log = open(self.log_path, 'wb')
-        env = dict(os.environ, PYTHONUNBUFFERED='1')
+        env = dict(dds_environment(), PYTHONUNBUFFERED='1')
         self.process = subprocess.Popen(self.command, stdout=self._log, stderr=subprocess.STDOUT,
                                         env=env, start_new_session=True)
 

@@ -17,14 +17,15 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, GroupAction
+from launch.actions import DeclareLaunchArgument, GroupAction, SetEnvironmentVariable
 from launch.conditions import IfCondition
-from launch.substitutions import LaunchConfiguration
+from launch.substitutions import EnvironmentVariable, LaunchConfiguration
 from launch_ros.actions import Node, PushRosNamespace
 from launch_ros.parameter_descriptions import ParameterValue
 import yaml
 
 PACKAGE = 'cnn_ibvs_ros'
+PROFILE_VARIABLE = 'FASTRTPS_DEFAULT_PROFILES_FILE'
 
 
 def node_config(name):
@@ -88,4 +89,9 @@ def generate_launch_description():
             output='screen',
             parameters=[controller_config, {'use_sim_time': use_sim_time}]),
     ])
-    return LaunchDescription(arguments + [nodes])
+    # Camera frames need the package's Fast DDS profile (64 MB shared memory, UDP kept) unless
+    # the environment names another one (docs/safety.md).
+    profile = os.path.join(get_package_share_directory(PACKAGE), 'config', 'fastdds_profile.xml')
+    dds = SetEnvironmentVariable(PROFILE_VARIABLE,
+                                 EnvironmentVariable(PROFILE_VARIABLE, default_value=profile))
+    return LaunchDescription(arguments + [dds, nodes])
