@@ -124,13 +124,24 @@ def test_node_publishes_latched_description_and_tf(ros_context, executor, spin):
         (*sim.sim.block_xy_yaw[:2], sim.sim.block_top_z))
 
 
-def test_tf_and_description_can_be_switched_off(ros_context, executor, spin):
+def test_arm_tf_off_for_robot_state_publisher_keeps_the_part_frame(ros_context, executor, spin):
     sim = _sim_node(ros_context, publish_tf=False, publish_robot_description=False)
     executor.add_node(sim)
     got = _probe(ros_context, executor)
+    assert spin(lambda: len(got['tf']) >= 3)
     assert spin(lambda: sim.sim.time > 0.3)
-    assert not any(got.values())
-    assert sim.count_publishers('/tf') == 0 and sim.count_publishers('robot_description') == 0
+    assert not got['static'] and not got['description']
+    assert {t.child_frame_id for m in got['tf'] for t in m.transforms} == {PART_TRUTH_FRAME}
+    assert sim.count_publishers('/tf_static') == 0 and sim.count_publishers('robot_description') == 0
+
+
+def test_everything_off_publishes_no_tf(ros_context, executor, spin):
+    sim = _sim_node(ros_context, publish_tf=False, part_truth_frame='')
+    executor.add_node(sim)
+    got = _probe(ros_context, executor)
+    assert spin(lambda: got['description'])
+    assert spin(lambda: sim.sim.time > 0.3)
+    assert not got['tf'] and not got['static'] and sim.count_publishers('/tf') == 0
 
 
 def test_without_tf2_msgs_the_node_warns_and_runs(ros_context, executor, spin, monkeypatch):
