@@ -57,7 +57,7 @@ def _ros_value(value):
 
 
 class NodeProcess:
-    """One node in a child process; its output goes to a log file (``log_path``)."""
+    """One node in a child process; its output goes to a log file (``log_path``, appended)."""
 
     def __init__(self, name, parameters=None, log_dir=None, remaps=None):
         if name not in NODE_MODULES:
@@ -73,7 +73,7 @@ class NodeProcess:
         log_dir = Path(log_dir or tempfile.mkdtemp(prefix='cnn_ibvs_'))
         log_dir.mkdir(parents=True, exist_ok=True)
         self.log_path = log_dir / f'{name}.log'
-        self._log = open(self.log_path, 'wb')
+        self._log = open(self.log_path, 'ab')
         env = dict(dds_environment(), PYTHONUNBUFFERED='1')
         self.process = subprocess.Popen(self.command, stdout=self._log, stderr=subprocess.STDOUT,
                                         env=env, start_new_session=True)
@@ -105,19 +105,39 @@ class NodeGroup:
     """The three nodes (or a subset) as processes; a context manager that stops them all."""
 
     def __init__(self, parameters=None, nodes=tuple(NODE_MODULES), log_dir=None):
-        parameters = parameters or {}
+        self.parameters = parameters or {}
+        self.log_dir = Path(log_dir or tempfile.mkdtemp(prefix='cnn_ibvs_'))
         self.processes = {}
+        self.killed = set()         # nodes stopped on purpose (fault injection)
         try:
             for name in nodes:
-                self.processes[name] = NodeProcess(name, parameters.get(name), log_dir)
+                self.processes[name] = NodeProcess(name, self.parameters.get(name), self.log_dir)
         except Exception:
             self.stop()
             raise
 
+    def kill(self, name, sig=signal.SIGKILL):
+        """Send ``sig`` to one node (fault injection); for SIGKILL, wait until it is gone."""
+        proc = self.processes[name]
+        self.killed.add(name)
+        proc.process.send_signal(sig)
+        if sig == signal.SIGKILL:
+            proc.process.wait()
+            proc.stop()
+
+    def restart(self, name):
+        """Start a node again with its parameters (the old one must have exited; log appended)."""
+        old = self.processes[name]
+        if old.running():
+            raise RuntimeError(f'node {name} is still running')
+        old.stop()
+        self.processes[name] = NodeProcess(name, self.parameters.get(name), self.log_dir)
+        self.killed.discard(name)
+
     def check_alive(self):
-        """Raise RuntimeError with the log tail of any node that has exited."""
-        for proc in self.processes.values():
-            if not proc.running():
+        """Raise RuntimeError with the log tail of any node that has exited unasked."""
+        for name, proc in self.processes.items():
+            if name not in self.killed and not proc.running():
                 raise RuntimeError(f'node {proc.name} exited with code {proc.process.returncode}; '
                                    f'its log ({proc.log_path}) ends with:\n{proc.log_tail()}')
 

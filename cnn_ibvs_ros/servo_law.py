@@ -25,11 +25,12 @@ monotonic wall time ``now`` (freshness: works when ``/clock`` stops) and the nod
 * ``stale_input`` -- the last estimate is older than ``input_timeout`` (before any motion).
 * ``no_goal``     -- no goal pose (before any motion).
 * ``untrusted``   -- the trust gate refuses the latest estimate: marked invalid, in another
-  frame than the goal, outside the trusted range, or a jump from the last trusted estimate
-  larger than the commanded motion explains.  Recovers by itself when trusted estimates
+  frame than the goal, outside the trusted range, older than the one before (out of order), or
+  a jump from the last trusted estimate larger than the commanded motion explains.  Recovers by itself when trusted estimates
   return (convergence is detected afresh).
-* ``fault``       -- latched: input lost, goal gone, clock or image stamps jumped back, or the
-  estimate source restarted, after motion was commanded.  Stays until :meth:`set_enabled`.
+* ``fault``       -- latched: input lost, goal gone, the clock or the image stamps jumped back
+  (image stamps by more than ``input_timeout``), or the estimate source restarted, after motion
+  was commanded.  Stays until :meth:`set_enabled`.
 * ``servoing``    -- commanding the P velocity.
 * ``converged``   -- every |e_i| stayed below ``tolerances[i]`` for ``converge_cycles``
   consecutive estimates.  The P velocity is still commanded; the state is left only when some
@@ -383,15 +384,23 @@ class ServoController:
         pose = np.array(_vector4('current pose', sample.pose)) if sample.valid else \
             np.asarray(sample.pose, dtype=float)
         image_time = self._image_time(sample, ros_now)
-        stamp, self._last_stamp = self._last_stamp, sample.image_time
-        if stamp is not None and sample.image_time is not None and \
-                sample.image_time < stamp - 1e-9:
-            self._latch(f'image stamps went back {stamp - sample.image_time:.3f} s '
-                        f'(camera or simulator restarted?)')
-            self._trusted = None
+        previous, out_of_order = self._last_stamp, ''
+        if previous is not None and sample.image_time is not None:
+            regression = previous - sample.image_time
+            if regression > self.config.input_timeout:
+                self._latch(f'image stamps went back {regression:.3f} s '
+                            f'(camera or simulator restarted?)')
+                self._trusted = None
+                previous = None
+            elif regression > 1e-9:
+                out_of_order = (f'image {1e3 * regression:.0f} ms older than the previous one '
+                                f'(two sources on the image topic?)')
+        if sample.image_time is not None:
+            self._last_stamp = sample.image_time if previous is None else \
+                max(previous, sample.image_time)
         self._sample = dataclasses.replace(sample, pose=pose, image_time=image_time)
         self._arrival = (now, ros_now)
-        self._untrusted = self._distrust(self._sample) if self._enabled else ''
+        self._untrusted = (out_of_order or self._distrust(self._sample)) if self._enabled else ''
         if not self._untrusted:
             self._trusted = (pose, image_time)
 

@@ -28,6 +28,7 @@ from cnn_ibvs_ros.sim_tf import SimTf
 
 CAMERA_FRAME = 'camera_optical_frame'
 WARN_PERIOD = 5.0  # s, throttle of repeated warnings
+MAX_COMMAND_AGE = 0.25  # s of sim time: an older cmd_twist stamp is refused
 
 
 def _stamp(seconds):
@@ -79,7 +80,7 @@ SIM_PARAMETERS = {
 RUN_PARAMETERS = {
     'camera_rate': (30.0, 'camera frames and physics chunks per second of wall time (Hz)'),
     'command_timeout': (0.05, 'a command halts the arm this long (s, sim time, at most 3 '
-                        'camera periods) after its stamp (unstamped: its arrival)'),
+                        'camera periods) after its arrival'),
     'base_frame': ('base_link', 'frame of cmd_twist, the ground truth and ~/teleport'),
     'random_rz_deg': (30.0, 'largest |Rz| (deg) chosen by ~/teleport_random'),
 }
@@ -175,26 +176,25 @@ class MH5SimNode(Node):
     def _expiry(self, stamp):
         """Sim time at which a command with ``stamp`` stops, or None (refused, with a warning).
 
-        The deadline is carried by the command: its stamp + command_timeout, so a command that
-        sat in a queue is not applied for longer than one that came at once.  Unstamped commands
-        (``ros2 topic pub``) count from their arrival.
+        A command acts for command_timeout from its arrival, checked every physics step, so a
+        dead publisher moves the arm that long at most.  Its stamp (sim time; 0 = unstamped, as
+        ``ros2 topic pub`` sends) only refuses what cannot be current: ahead of the simulator's
+        clock, or older than MAX_COMMAND_AGE (a command that sat in a queue).
         """
         now, timeout = self.sim.time, self._param('command_timeout')
         stamped = stamp.sec + stamp.nanosec * 1e-9
-        if stamped == 0.0:
-            return now + timeout
         if stamped > now + 1.0 / self._param('camera_rate'):
             self.get_logger().warn(
                 f'cmd_twist rejected: stamped {stamped - now:.3f} s ahead of the simulator clock '
                 f'(its publisher is not on /clock time, use_sim_time, or it predates a restart)',
                 throttle_duration_sec=WARN_PERIOD)
             return None
-        if stamped + timeout <= now:
+        if stamped and now - stamped > MAX_COMMAND_AGE:
             self.get_logger().warn(
-                f'cmd_twist rejected: expired on arrival, stamped {1e3 * (now - stamped):.0f} ms '
-                f'ago (command_timeout {1e3 * timeout:.0f} ms)', throttle_duration_sec=WARN_PERIOD)
+                f'cmd_twist rejected: stamped {1e3 * (now - stamped):.0f} ms ago, older than '
+                f'{1e3 * MAX_COMMAND_AGE:.0f} ms', throttle_duration_sec=WARN_PERIOD)
             return None
-        return min(stamped, now) + timeout
+        return now + timeout
 
     def _on_teleport(self, msg):
         if msg.header.frame_id not in ('', self._param('base_frame')):

@@ -2,7 +2,7 @@
 /**/mh5_sim:  # any namespace
   ros__parameters:
     camera_rate: 30.0          # Hz of wall time: one camera frame and one physics chunk per tick
-    command_timeout: 0.05      # s (sim time) after a cmd_twist's stamp the arm halts (<= 3 camera periods)
+    command_timeout: 0.05      # s (sim time) after a cmd_twist's arrival the arm halts (<= 3 camera periods)
     base_frame: base_link      # frame of cmd_twist, ground_truth/camera_pose and ~/teleport
     random_rz_deg: 30.0        # |Rz| bound of ~/teleport_random
     # read at start-up only:

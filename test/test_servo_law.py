@@ -135,21 +135,29 @@ def test_a_stopped_node_clock_is_caught_on_wall_time():
 
 
 @pytest.mark.parametrize('event, words', [
-    (lambda c: c.update(0.2, ros_now=0.05), 'clock jumped back'),
-    (lambda c: c.update(0.2, est(offset(0.01), 0.01), ros_now=0.2), 'image stamps went back'),
+    (lambda c: c.update(1.2, ros_now=0.05), 'clock jumped back'),
+    (lambda c: c.update(1.2, est(offset(0.01), 0.3), ros_now=1.2), 'image stamps went back'),
     (lambda c: c.set_goal(None), 'goal disappeared'),
     (lambda c: c.fault('pose estimator restarted'), 'pose estimator restarted'),
 ])
 def test_source_restarts_latch_a_fault(event, words):
     ctrl = make()
-    ctrl.update(0.1, est(offset(0.01), 0.1), ros_now=0.1)
+    ctrl.update(1.0, est(offset(0.01), 1.0), ros_now=1.0)
     event(ctrl)
-    out = ctrl.update(0.25, est(offset(0.01), 0.25), ros_now=0.25)
+    out = ctrl.update(1.25, est(offset(0.01), 1.25), ros_now=1.25)
     assert out.state is ServoState.FAULT and words in out.reason
     assert 'call ~/enable' in out.reason and not out.velocity.any()
     assert ctrl.fault_reason
     ctrl.set_enabled(True)
     assert ctrl.fault_reason == ''
+
+
+def test_an_image_older_than_the_previous_one_is_refused_not_latched():
+    ctrl = make()
+    ctrl.update(1.0, est(offset(0.01), 1.0), ros_now=1.0)
+    out = ctrl.update(1.05, est(offset(0.01), 0.97), ros_now=1.05)
+    assert out.state is ServoState.UNTRUSTED and 'older than the previous one' in out.reason
+    assert ctrl.update(1.1, est(offset(0.01), 1.1), ros_now=1.1).state is ServoState.SERVOING
 
 
 def test_faults_before_any_motion_do_not_latch():

@@ -100,7 +100,7 @@ def test_optical_frame_commands_are_turned_into_base_link(rig, spin):
     np.testing.assert_allclose(sim.sim.command, [0.0, 0.0, -0.05, -0.3], atol=1e-4)  # looks down
 
 
-def test_a_command_stamped_on_sim_time_expires_from_its_stamp(rig, spin):
+def test_a_command_acts_for_command_timeout_only(rig, spin):
     sim, probe, got, cmd = rig
     assert spin(lambda: len(got['truth']) >= 2)
     start, t0 = sim.sim.camera_pose(), sim.sim.time
@@ -113,10 +113,10 @@ def test_a_command_stamped_on_sim_time_expires_from_its_stamp(rig, spin):
 
 @pytest.mark.parametrize('bad', [dict(vx=math.nan), dict(wz=math.inf), dict(vx=0.05, frame='tool0'),
                                  dict(vx=0.05, stamp=1e9),        # wall-clock stamp: not sim time
-                                 dict(vx=0.05, stamp=1e-3)])      # expired on arrival
+                                 dict(vx=0.05, stamp=1e-3)])      # older than 0.25 s
 def test_bad_commands_are_rejected(rig, spin, bad):
     sim, probe, got, cmd = rig
-    assert spin(lambda: sim.sim.time > 0.2)        # so that a stamp of 1 ms is long expired
+    assert spin(lambda: sim.sim.time > 0.4)        # so that a stamp of 1 ms is too old
     n, start = len(got['truth']), sim.sim.camera_pose()
     for _ in range(3):
         cmd.publish(_twist(probe, **bad))
