@@ -32,7 +32,7 @@ def bench_preset(preset, device, runs=100, warmup=10, train_iters=5, seed=0):
     """Latency and throughput figures of one preset (see the module docstring)."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    network = build_network(preset)
+    network = build_network(preset, head='part')   # the head of the shipped models
     model = TwoStreamNet(network, PoseNormalizer(BENCH_RANGES)).to(device)
     estimator = PoseEstimator(model, {})
     camera_image = rng.integers(0, 256, CAMERA_SHAPE, dtype=np.uint8)
@@ -53,13 +53,13 @@ def bench_preset(preset, device, runs=100, warmup=10, train_iters=5, seed=0):
     batch = recipe['batch_size']
     width, height = network.input_size
     images = rng.integers(0, 256, (batch, height, width, 3), dtype=np.uint8)
-    targets = torch.zeros(batch, 4)
+    targets, valid = torch.zeros(batch, 5), torch.ones(batch)
     optimizer, scheduler = make_optimizer(network.parameters(), recipe, train_iters + 1)
     model.train()
-    train_step(network, images, targets, optimizer, scheduler)   # warm-up
+    train_step(model, network, images, targets, valid, optimizer, scheduler)   # warm-up
     start = time.perf_counter()
     for _ in range(train_iters):
-        train_step(network, images, targets, optimizer, scheduler)
+        train_step(model, network, images, targets, valid, optimizer, scheduler)
     seconds = time.perf_counter() - start
     result['train'] = {'images_per_s': batch * train_iters / seconds, 'batch_size': batch}
     return result

@@ -34,7 +34,7 @@ import yaml
 
 from cnn_ibvs_ros import dataset as ds
 from cnn_ibvs_ros.pose import DOF_NAMES, wrap_angle
-from cnn_ibvs_ros.sim import SCENE_VARIANTS, MH5Sim, SimConfig
+from cnn_ibvs_ros.sim import SCENE_VARIANTS, MH5Sim, SimConfig, add_camera_noise
 
 CONFIG_NAME = 'dataset.yaml'
 PARTIAL_LABELS = 'labels.partial.csv'
@@ -51,13 +51,13 @@ class CollectSpec:
     standoff_m: tuple = (0.23, 0.42)
     x_offset_m: float = 0.05
     y_offset_m: float = 0.05
-    rz_deg: float = 35.0
+    rz_deg: float = 180.0
     randomize: bool = False
     noise_std: float = 3.0
     frame: str = 'part'
     part_offset_m: float = 0.03
     part_yaw_deg: float = 180.0
-    negatives: float = 0.0
+    negatives: float = 0.15
     variant: str = 'train'
     max_distractors: int = 5
     sensor_effects: bool = True
@@ -236,12 +236,7 @@ def apply_sensor_effects(image, rng, noise_std):
     if rng.uniform() < 0.3:
         out = cv2.GaussianBlur(out, (0, 0), rng.uniform(0.5, 1.8))
     std = rng.uniform(0.0, 2.0) * noise_std
-    if std > 0:   # OpenCV's generator, seeded from rng: 10x faster than numpy's normals
-        noise = np.empty(out.shape, np.int16)
-        cv2.setRNGSeed(int(rng.integers(2 ** 31)))
-        cv2.randn(noise, 0.0, std)
-        out = cv2.add(out, noise, dtype=cv2.CV_8U)
-    return out
+    return add_camera_noise(out, rng, std) if std > 0 else out
 
 
 def render_sample(sim, spec, ranges, index):
@@ -251,11 +246,13 @@ def render_sample(sim, spec, ranges, index):
     """
     rng = np.random.default_rng([spec.seed, index])
     sim.reset_scene()
-    if spec.randomize:
-        sim.randomize_appearance(rng, spec.variant)
     if spec.frame == 'base':
         _place_camera(sim, lambda: sample_pose(ranges, rng), index)
+        if spec.randomize:   # after the pose draw: the same poses as without randomisation
+            sim.randomize_appearance(rng, spec.variant)
     else:
+        if spec.randomize:
+            sim.randomize_appearance(rng, spec.variant)
         bx, by, _ = sim.block_xy_yaw
         sim.set_part_pose(bx + rng.uniform(-spec.part_offset_m, spec.part_offset_m),
                           by + rng.uniform(-spec.part_offset_m, spec.part_offset_m),

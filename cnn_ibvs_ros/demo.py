@@ -1,12 +1,15 @@
-"""``cnn_ibvs demo``: the closed loop of the paper's Fig. 3 over DDS, trial after trial.
+"""``cnn_ibvs demo``: the closed loop of the paper's Fig. 3 over DDS, scenario after scenario.
 
 Starts ``mh5_sim``, ``pose_estimator`` and ``servo_controller`` as separate processes
 (:mod:`cnn_ibvs_ros.processes`), then drives them from this process exactly as a task
-stack would: teleport the arm to a goal pose, take the goal image with
-``/pose_estimator/capture_goal``, teleport to a start pose, enable the controller with
-``/servo_controller/enable``, wait for ``servo/converged``, and compare the final pose with
-the simulator's ground truth.  Prints a table per trial, writes error-curve plots, optionally
-records a bag; exit status 1 if any trial fails to converge.
+stack would, for every scenario (:data:`cnn_ibvs_ros.trials.SCENARIOS`), estimator method
+(``cnn``, ``orb``) and trial: reset the scene, teleport the arm to the goal pose relative to the
+part, take the goal image with ``/pose_estimator/capture_goal``, change the scene (move the
+part, new light, distractors, noise, part taken away), teleport to the start pose relative to
+the part as it now lies, enable the controller with ``/servo_controller/enable``, wait for
+``servo/converged``, and compare the final camera pose *relative to the part* with the taught
+one from the simulator's ground truth.  Prints a table per trial and per scenario, writes
+error-curve plots, optionally records a bag; exit status 1 if any trial failed.
 """
 import argparse
 import math
@@ -20,9 +23,11 @@ import rclpy
 import yaml
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.executors import ExternalShutdownException
-from rcl_interfaces.srv import GetParameters
+from rclpy.parameter import Parameter
+from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
+from std_srvs.srv import Trigger
 
 from cnn_ibvs_ros.bag_plot import ServoSeries, plot_servo_run
 from cnn_ibvs_ros.loop_client import LoopClient
@@ -30,12 +35,16 @@ from cnn_ibvs_ros.msg_conversions import (pose4_to_pose_stamped, pose_stamped_to
                                           twist_stamped_to_twist4)
 from cnn_ibvs_ros.pose import pose_error, to_display_units
 from cnn_ibvs_ros.processes import NodeGroup
-from cnn_ibvs_ros.sim import MH5Sim, SimConfig
-from cnn_ibvs_ros.trials import TrialRanges, TrialResult, draw_trials, format_table, results_json
+from cnn_ibvs_ros.sim import (MH5Sim, SimConfig, part_relative_pose, pose_from_part_relative)
+from cnn_ibvs_ros.trials import (SCENARIO_HELP, SCENARIOS, TrialRanges, TrialResult, clip_start,
+                                 draw_scenario_trials, format_table, results_json)
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TELEPORT_TOLERANCE = 2e-4   # m / rad: the arm has arrived at a teleport target
+METHODS = ('cnn', 'orb')
+NO_PART_WAIT_S = 2.0        # wall seconds the arm is watched in the no_part scenario
+NO_PART_TRAVEL_MM = 2.0     # the no_part scenario passes when the camera moved less
 
 
 def _stamp_s(header):
@@ -48,16 +57,23 @@ class DemoDriver(LoopClient):
     def __init__(self, check=None, **kwargs):
         super().__init__('cnn_ibvs_demo', check, **kwargs)
         self.truth = None                 # (stamp_s, pose4) of the last ground truth
+        self.part = None                  # (x, y, top z, yaw) of the part, None while removed
         self.truth_count = 0
         self.goal_estimates = 0
         self.converged_msgs = []          # (wall time, bool)
         self.errors, self.commands, self.truths = [], [], []
         self.create_subscription(PoseStamped, 'ground_truth/camera_pose', self._on_truth, 10)
+        self.create_subscription(PoseStamped, 'ground_truth/part_pose', self._on_part, 10)
         self.create_subscription(TwistStamped, 'servo/error', self._on_error, 10)
         self.create_subscription(TwistStamped, 'cmd_twist', self._on_cmd, 10)
         self.create_subscription(Bool, 'servo/converged', self._on_converged, LATCHED)
         self.create_subscription(PoseStamped, 'pose_estimate/goal', self._on_goal, LATCHED)
         self.teleport_pub = self.create_publisher(PoseStamped, 'mh5_sim/teleport', 10)
+        self.place_part_pub = self.create_publisher(PoseStamped, 'mh5_sim/place_part', 10)
+        self.sim_services = {name: self.create_client(Trigger, f'mh5_sim/{name}')
+                             for name in ('reset', 'remove_part', 'randomize_scene')}
+        self.param_clients = {node: self.create_client(SetParameters, f'{node}/set_parameters')
+                              for node in ('mh5_sim', 'pose_estimator')}
         self.controller_params = self.create_client(GetParameters, 'servo_controller/get_parameters')
         self.tolerances = None
 
@@ -66,6 +82,9 @@ class DemoDriver(LoopClient):
         self.truth = (_stamp_s(msg.header), pose_stamped_to_pose4(msg))
         self.truth_count += 1
         self.truths.append(self.truth)
+
+    def _on_part(self, msg):
+        self.part = pose_stamped_to_pose4(msg)
 
     def _on_error(self, msg):
         self.errors.append((_stamp_s(msg.header), twist_stamped_to_twist4(msg)))
@@ -93,6 +112,30 @@ class DemoDriver(LoopClient):
                         timeout, f'the arm at {np.round(pose, 4).tolist()}')
         self.wait_frames(2)
 
+    def sim_service(self, name):
+        """Call one of the simulator's Trigger services; RuntimeError if it fails."""
+        reply = self.call(self.sim_services[name], Trigger.Request())
+        if not reply.success:
+            raise RuntimeError(f'mh5_sim/{name} failed: {reply.message}')
+        self.wait_frames(2)
+        return reply.message
+
+    def set_params(self, node, **values):
+        """Set parameters of ``node``; RuntimeError naming the refused one."""
+        request = SetParameters.Request(parameters=[
+            Parameter(name, value=value).to_parameter_msg() for name, value in values.items()])
+        reply = self.call(self.param_clients[node], request)
+        for name, result in zip(values, reply.results):
+            if not result.successful:
+                raise RuntimeError(f'{node} refused {name}={values[name]!r}: {result.reason}')
+
+    def place_part(self, x, y, yaw):
+        """Move the part and wait until the ground truth shows it there."""
+        self.place_part_pub.publish(pose4_to_pose_stamped([x, y, 0.0, yaw]))
+        self.spin_until(lambda: self.part is not None and abs(self.part[0] - x) < 1e-6
+                        and abs(self.part[1] - y) < 1e-6, 5.0, 'the part moved')
+        self.wait_frames(2)
+
     def capture_goal(self, timeout=20.0):
         """Take the latest frame as the goal and wait for its estimate."""
         before = self.goal_estimates
@@ -109,19 +152,45 @@ class DemoDriver(LoopClient):
         outside = [i for i, (_, e) in enumerate(self.errors) if np.any(np.abs(e) >= self.tolerances)]
         return outside[-1] + 1 if outside else 0
 
+    def relative_truth(self, part):
+        """The camera's true pose in the frame of ``part`` (x, y, top z, yaw)."""
+        return part_relative_pose(self.truth[1], (part[0], part[1], part[3]), part[2])
+
     # -- a trial -------------------------------------------------------------------------
-    def run_trial(self, trial, timeout):
-        """Goal image at ``trial.goal``, start at ``trial.start``, servo; a TrialResult."""
+    def run_trial(self, trial, method, timeout, ranges=None):
+        """One :class:`~cnn_ibvs_ros.trials.ScenarioTrial` with estimator ``method``."""
         if self.tolerances is None:
             self.read_tolerances()
         self.set_enabled(False)
-        self.teleport(trial.goal)
-        goal_truth = self.truth[1].copy()
+        self.set_params('mh5_sim', camera_noise_std=0.0)
+        self.sim_service('reset')   # home, nominal scene and part
+        self.spin_until(lambda: self.part is not None, 5.0, 'ground_truth/part_pose')
+        part0 = self.part.copy()
+        top_z = part0[2]
+        self.teleport(pose_from_part_relative(trial.goal_rel, (part0[0], part0[1], part0[3]), top_z))
+        goal_rel = self.relative_truth(part0)
         self.capture_goal()
-        self.teleport(trial.start)
+        # the change between teaching and servoing
+        if not np.allclose(trial.part_after, [part0[0], part0[1], part0[3]], atol=1e-9):
+            self.place_part(*trial.part_after)
+        if trial.randomize_lights or trial.distractors != (0, 0):
+            self.set_params('mh5_sim', randomize_lights=trial.randomize_lights,
+                            distractors=list(trial.distractors))
+            self.sim_service('randomize_scene')
+        if trial.noise_std:
+            self.set_params('mh5_sim', camera_noise_std=trial.noise_std)
+        part = self.part.copy()
+        if trial.remove_part:
+            self.sim_service('remove_part')
+        after = (part[0], part[1], part[3])
+        start = clip_start(pose_from_part_relative(goal_rel, after, top_z)
+                           + np.array(trial.start_offset), after, top_z, ranges)
+        self.teleport(start)
+        start_rel = self.relative_truth(part)
         self.errors.clear()
         self.commands.clear()
         self.truths[:] = [self.truth]      # the start pose, at t = 0 of the plots
+        start_position = self.truth[1][:3].copy()
         enabled_at = time.monotonic()
         t_enable = self.truth[0]
         self.set_enabled(True)
@@ -129,23 +198,32 @@ class DemoDriver(LoopClient):
         def converged():
             return any(t >= enabled_at and ok for t, ok in self.converged_msgs) and self.errors
         reason = ''
-        try:
-            self.spin_until(converged, timeout, 'servo/converged')
-        except TimeoutError as exc:
-            reason = str(exc)
+        if trial.remove_part:
+            self.spin_for(NO_PART_WAIT_S)
+        else:
+            try:
+                self.spin_until(converged, timeout, 'servo/converged')
+            except TimeoutError as exc:
+                reason = str(exc)
+        travel = 1e3 * max(np.linalg.norm(p[:3] - start_position) for _, p in self.truths)
+        moved = any(np.any(c != 0.0) for _, c in self.commands)
+        if trial.remove_part and travel >= NO_PART_TRAVEL_MM:
+            reason = f'the arm moved {travel:.1f} mm without a part in view'
         steps = self.steps_to_tolerance() if not reason else len(self.errors)
         t_end = self.truth[0]
         final_est = self.errors[-1][1] if self.errors else np.full(4, np.nan)
-        final_true = pose_error(self.truth[1], goal_truth)
-        series = self._series(goal_truth, t_enable, trial.index)
-        series['converged_t'] = None if reason else t_end - t_enable
+        final_true = (np.zeros(4) if trial.remove_part
+                      else pose_error(self.relative_truth(part), goal_rel))
+        series = self._series(goal_rel, part, t_enable, f'{trial.scenario} / {method}, '
+                              f'trial {trial.index}')
+        series['converged_t'] = None if reason or trial.remove_part else t_end - t_enable
         self.set_enabled(False)
         self.converged_msgs.clear()
         return TrialResult(trial.index, not reason, steps, t_end - t_enable, final_est.tolist(),
-                           final_true.tolist(), list(goal_truth), list(trial.start), reason,
-                           series)
+                           final_true.tolist(), list(goal_rel), list(start_rel), reason, series,
+                           trial.scenario, method, round(travel, 3), moved)
 
-    def _series(self, goal_truth, t0, index):
+    def _series(self, goal_rel, part, t0, title):
         def split(rows):
             if not rows:
                 return np.zeros(0), np.zeros((0, 4))
@@ -154,9 +232,10 @@ class DemoDriver(LoopClient):
         error_t, error = split(self.errors)
         cmd_t, cmd = split(self.commands)
         gt_t, gt = split(self.truths)
-        gt_error = pose_error(gt, goal_truth) if len(gt) else gt
+        gt_error = (pose_error(part_relative_pose(gt, (part[0], part[1], part[3]), part[2]),
+                               goal_rel) if len(gt) else gt)
         return {'error_t': error_t, 'error': error, 'cmd_t': cmd_t, 'cmd': cmd,
-                'gt_t': gt_t, 'gt_error': gt_error, 'title': f'trial {index}'}
+                'gt_t': gt_t, 'gt_error': gt_error, 'title': title}
 
 
 def _override(text):
@@ -168,9 +247,33 @@ def _override(text):
     return node, param, yaml.safe_load(value)
 
 
+def _scenarios(text):
+    names = list(SCENARIOS) if text == 'all' else [text]
+    for name in names:
+        if name not in SCENARIOS:
+            raise argparse.ArgumentTypeError(
+                f"unknown scenario {name!r}; choose from {', '.join(SCENARIOS)} or all")
+    return names
+
+
+def _methods(text):
+    names = [m.strip() for m in text.split(',') if m.strip()]
+    bad = [m for m in names if m not in METHODS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"methods are a comma list of {', '.join(METHODS)}")
+    return names
+
+
 def add_arguments(parser):
     """Options of ``cnn_ibvs demo``."""
-    parser.add_argument('--trials', type=int, default=5, help='number of random starts (default 5)')
+    parser.add_argument('--scenario', action='append', type=_scenarios, default=None,
+                        metavar='NAME', help='scenario to run (repeatable, or all; default '
+                        'nominal): ' + '; '.join(f'{k}: {v}' for k, v in SCENARIO_HELP.items()))
+    parser.add_argument('--methods', type=_methods, default=['cnn'],
+                        help="estimators to run each trial with, comma separated: cnn (the "
+                             "network), orb (the classical baseline) (default: cnn)")
+    parser.add_argument('--trials', type=int, default=5,
+                        help='random starts per scenario and method (default 5)')
     parser.add_argument('--seed', type=int, default=0, help='seed of the goals and starts (default 0)')
     parser.add_argument('--model', default='', help="checkpoint for the estimator ('' = shipped model)")
     parser.add_argument('--timeout', type=float, default=20.0,
@@ -189,12 +292,13 @@ def add_arguments(parser):
     parser.add_argument('--offset-z', type=float, default=defaults.start_z,
                         help=f'max |start - goal| in z, m (default {defaults.start_z})')
     parser.add_argument('--offset-rz-deg', type=float, default=math.degrees(defaults.start_rz),
-                        help=f'max |start - goal| in Rz, deg (default {math.degrees(defaults.start_rz):g})')
+                        help=f'max |start - goal| in Rz, deg, up to 180 = any '
+                             f'(default {math.degrees(defaults.start_rz):g})')
 
 
-def _block_scene():
+def _nominal_part():
     sim = MH5Sim(SimConfig(), render=False)
-    return sim.block_xy_yaw[:2], sim.block_top_z
+    return sim.block_xy_yaw
 
 
 def run(args):
@@ -212,16 +316,20 @@ def run(args):
 def _run(args):
     out = args.out or Path('runs') / datetime.now().strftime('demo-%Y%m%d-%H%M%S')
     out.mkdir(parents=True, exist_ok=True)
-    block_xy, top_z = _block_scene()
+    scenarios = list(dict.fromkeys(n for names in (args.scenario or [['nominal']]) for n in names))
     ranges = TrialRanges(start_xy=args.offset_xy, start_z=args.offset_z,
                          start_rz=math.radians(args.offset_rz_deg))
-    trials = draw_trials(args.trials, args.seed, block_xy, top_z, ranges)
+    part = _nominal_part()
+    plan = [(trial, method) for scenario in scenarios
+            for trial in draw_scenario_trials(scenario, args.trials, args.seed, part, ranges)
+            for method in args.methods]
     params = {'pose_estimator': {'use_sim_time': True, 'model_path': args.model},
               'servo_controller': {'use_sim_time': True}}
     for node, param, value in args.set:
         params.setdefault(node, {})[param] = value
     log = (lambda *a: None) if args.json else (lambda *a: print(*a, flush=True))
-    log(f'cnn_ibvs demo: {args.trials} trial(s), seed {args.seed}; node logs and plots in {out}/')
+    log(f'cnn_ibvs demo: scenarios {", ".join(scenarios)} x methods {", ".join(args.methods)} x '
+        f'{args.trials} trial(s), seed {args.seed}; node logs and plots in {out}/')
     results = []
     with NodeGroup(params, log_dir=out / 'logs') as nodes:
         rclpy.init()
@@ -233,15 +341,23 @@ def _run(args):
                 recorder = BagRecorder(driver, out / 'bag')
                 recorder.start()
             driver.spin_until(lambda: driver.truth is not None, 60, 'the simulator')
-            for trial in trials:
-                result = driver.run_trial(trial, args.timeout)
+            method_now = None
+            for n, (trial, method) in enumerate(plan, 1):
+                if method != method_now:
+                    driver.set_params('pose_estimator', method=method)
+                    method_now = method
+                result = driver.run_trial(trial, method, args.timeout, ranges)
                 results.append(result)
-                log(f'  trial {trial.index}: {"converged" if result.converged else "FAILED"} in '
-                    f'{result.steps} steps, {result.seconds:.2f} s; final TRUE error '
+                what = ('held still' if trial.remove_part and result.converged
+                        else 'converged' if result.converged else 'FAILED')
+                log(f'  [{n}/{len(plan)}] {trial.scenario} / {method} trial {trial.index}: '
+                    f'{what} in {result.steps} steps, {result.seconds:.2f} s; travel '
+                    f'{result.travel_mm:.1f} mm; final TRUE error '
                     + ', '.join(f'{v:+.2f}' for v in to_display_units(result.final_true_error))
-                    + ' (mm, mm, mm, deg)')
+                    + ' (mm, mm, mm, deg)' + (f' ({result.reason})' if result.reason else ''))
                 if not args.no_plots and len(result.steps_series['error']):
-                    plot_servo_run(ServoSeries(**result.steps_series), out / f'trial_{trial.index:03d}.png')
+                    plot_servo_run(ServoSeries(**result.steps_series),
+                                   out / f'{trial.scenario}_{method}_{trial.index:03d}.png')
         except (KeyboardInterrupt, ExternalShutdownException):
             log(f'interrupted after {len(results)} trial(s); reporting those')
         finally:
@@ -256,4 +372,7 @@ def _run(args):
     print(report if args.json else format_table(results))
     if not args.json:
         print(f'plots and results.json in {out}/' + (f', bag in {out / "bag"}/' if args.bag else ''))
+        if not args.no_plots:
+            from cnn_ibvs_ros.suite_plot import plot_scenarios
+            print('scenario plots ' + ', '.join(str(p) for p in plot_scenarios(results, out)))
     return 0 if results and all(r.converged for r in results) else 1

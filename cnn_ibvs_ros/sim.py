@@ -89,6 +89,24 @@ def part_relative_pose(camera_pose, part_xy_yaw, part_top_z):
                      wrap_angle(pose[..., 3] - yaw)], axis=-1)
 
 
+def add_camera_noise(image, rng, std):
+    """(H, W, 3) uint8 image plus Gaussian sensor noise of ``std`` grey levels (seeded by rng)."""
+    import cv2
+    noise = np.empty(image.shape, np.int16)
+    cv2.setRNGSeed(int(rng.integers(2 ** 31)))
+    cv2.randn(noise, 0.0, float(std))
+    return cv2.add(image, noise, dtype=cv2.CV_8U)
+
+
+def pose_from_part_relative(relative_pose, part_xy_yaw, part_top_z):
+    """Inverse of :func:`part_relative_pose`: a part-frame camera pose -> base_link."""
+    rel = np.asarray(relative_pose, dtype=float)
+    px, py, yaw = (float(v) for v in part_xy_yaw)
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.stack([px + c * rel[..., 0] - s * rel[..., 1], py + s * rel[..., 0] + c * rel[..., 1],
+                     rel[..., 2] + part_top_z, wrap_angle(rel[..., 3] + yaw)], axis=-1)
+
+
 class MH5Sim:
     """The simulated MH5, its camera and the scene.  Deterministic for a given seed."""
 

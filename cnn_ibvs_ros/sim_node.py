@@ -5,6 +5,7 @@ A thin wrapper around :class:`cnn_ibvs_ros.sim.MH5Sim`.  One wall-clock timer at
 other node can run with ``use_sim_time``), the camera image and info, ``joint_states`` and the
 ground-truth camera pose.  The node itself runs on wall time; it owns the simulated clock.
 """
+import json
 import math
 
 import numpy as np
@@ -23,7 +24,7 @@ from cnn_ibvs_ros.image_conversion import rgb_to_image_msg
 from cnn_ibvs_ros.msg_conversions import (pose4_to_pose_stamped, pose_stamped_to_pose4,
                                           twist_stamped_to_twist4)
 from cnn_ibvs_ros.estimate import BASE_FRAME
-from cnn_ibvs_ros.sim import MH5Sim, SimConfig
+from cnn_ibvs_ros.sim import DISTRACTORS, SCENE_VARIANTS, MH5Sim, SimConfig, add_camera_noise
 from cnn_ibvs_ros.sim_tf import SimTf
 
 CAMERA_FRAME = 'camera_optical_frame'
@@ -77,6 +78,16 @@ SIM_PARAMETERS = {
     'seed': (0, 'seed of ~/teleport_random'),
 }
 # name -> (default, description); may be changed at run time.
+# name -> (default, description); the scene changes of ~/randomize_scene and the camera noise.
+SCENE_PARAMETERS = {
+    'scene_variant': ('eval', "surfaces ~/randomize_scene draws from: 'eval' (none of them is in "
+                              "the shipped model's training images) or 'train'"),
+    'distractors': ([0, 5], 'least and most distractor objects ~/randomize_scene puts on the '
+                            'platform [min, max], 0..5'),
+    'randomize_lights': (True, '~/randomize_scene also draws lights, colours and the surface'),
+    'camera_noise_std': (0.0, 'std of Gaussian noise added to every camera frame '
+                              '(grey levels, 0..64; 0 = none)'),
+}
 RUN_PARAMETERS = {
     'camera_rate': (30.0, 'camera frames and physics chunks per second of wall time (Hz)'),
     'command_timeout': (0.05, 'a command halts the arm this long (s, sim time, at most 3 '
@@ -101,7 +112,10 @@ class MH5SimNode(Node):
         problem = _timing_problem(self._param('camera_rate'), self._param('command_timeout'))
         if problem:
             raise ValueError(f'mh5_sim: invalid parameter: {problem}')
+        for name, (default, text) in SCENE_PARAMETERS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(description=text))
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_on_set_parameters_callback(self._check_scene_parameters)
         config = SimConfig.from_dict(
             {name: self.get_parameter(name).value for name in SIM_PARAMETERS})
         self.sim = MH5Sim(config)
@@ -115,11 +129,17 @@ class MH5SimNode(Node):
                                                qos_profile_sensor_data)
         self._joint_pub = self.create_publisher(JointState, 'joint_states', 10)
         self._truth_pub = self.create_publisher(PoseStamped, 'ground_truth/camera_pose', 10)
+        self._part_truth_pub = self.create_publisher(PoseStamped, 'ground_truth/part_pose', 10)
         self._clock_pub = self.create_publisher(Clock, '/clock', 10)
         self.create_subscription(TwistStamped, 'cmd_twist', self._on_command, 10)
         self.create_subscription(PoseStamped, '~/teleport', self._on_teleport, 10)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(Trigger, '~/teleport_random', self._on_teleport_random)
+        self.create_subscription(PoseStamped, '~/place_part', self._on_place_part, 10)
+        self.create_service(Trigger, '~/remove_part', self._on_remove_part)
+        self.create_service(Trigger, '~/randomize_scene', self._on_randomize_scene)
+        self._scene_rng = np.random.default_rng([config.seed, 1])
+        self._noise_rng = np.random.default_rng([config.seed, 2])
         self._timer = self.create_timer(1.0 / self._param('camera_rate'), self._tick)
         self.get_logger().info(
             f'MH5 simulator up: {config.width}x{config.height} camera at '
@@ -211,7 +231,63 @@ class MH5SimNode(Node):
         self._publish_state()
         return True, f'camera at {np.round(pose, 4).tolist()}'
 
+    def _on_place_part(self, msg):
+        if msg.header.frame_id not in ('', self._param('base_frame')):
+            self.get_logger().warn(f"~/place_part rejected: frame_id '{msg.header.frame_id}', "
+                                   f"expected '{self._param('base_frame')}'")
+            return
+        x, y, _, yaw = pose_stamped_to_pose4(msg)
+        try:
+            self.sim.set_part_pose(x, y, yaw)
+        except ValueError as exc:
+            self.get_logger().warn(f'~/place_part refused: {exc}')
+            return
+        self.get_logger().info(f'part placed at x {x:.4f} m, y {y:.4f} m, yaw '
+                               f'{math.degrees(yaw):.1f} deg')
+        self._publish_state()
+
+    def _on_remove_part(self, request, response):
+        self.sim.remove_part()
+        self._publish_state()
+        response.success = True
+        response.message = 'part taken out of the scene (~/place_part or ~/reset brings it back)'
+        return response
+
+    @staticmethod
+    def _check_scene_parameters(params):
+        for p in params:
+            problem = None
+            if p.name == 'scene_variant' and p.value not in SCENE_VARIANTS:
+                problem = f'scene_variant must be one of {list(SCENE_VARIANTS)}'
+            elif p.name == 'distractors' and not (
+                    p.type_ == Parameter.Type.INTEGER_ARRAY and len(p.value) == 2
+                    and 0 <= p.value[0] <= p.value[1] <= len(DISTRACTORS)):
+                problem = f'distractors must be [min, max] with 0 <= min <= max <= {len(DISTRACTORS)}'
+            elif p.name == 'camera_noise_std' and not (
+                    p.type_ in (Parameter.Type.DOUBLE, Parameter.Type.INTEGER)
+                    and 0.0 <= p.value <= 64.0):
+                problem = 'camera_noise_std must be a number in [0, 64] (grey levels)'
+            if problem:
+                return SetParametersResult(successful=False, reason=problem)
+        return SetParametersResult(successful=True)
+
+    def _on_randomize_scene(self, request, response):
+        low, high = self._param('distractors')
+        count = int(self._scene_rng.integers(low, high + 1))
+        if self._param('randomize_lights'):
+            drawn = self.sim.randomize_appearance(self._scene_rng, self._param('scene_variant'))
+        else:
+            self.sim.reset_appearance()
+            drawn = {}
+        drawn['distractors'] = self.sim.place_distractors(self._scene_rng, count)
+        self._publish_state()
+        response.success = True
+        response.message = 'scene randomised: ' + json.dumps(drawn)
+        self.get_logger().info(response.message)
+        return response
+
     def _on_reset(self, request, response):
+        self.sim.reset_scene()
         self.sim.reset()
         self._publish_state()
         response.success = True
@@ -236,6 +312,9 @@ class MH5SimNode(Node):
         if not self.context.ok():      # shut down while rendering
             return
         self._clock_pub.publish(Clock(clock=stamp))
+        noise = self._param('camera_noise_std')
+        if noise > 0:
+            image = add_camera_noise(image, self._noise_rng, noise)
         self._image_pub.publish(rgb_to_image_msg(image, stamp, CAMERA_FRAME))
         self._camera_info.header.stamp = stamp
         self._info_pub.publish(self._camera_info)
@@ -247,6 +326,10 @@ class MH5SimNode(Node):
         self._tf.publish(stamp, self.sim)
         self._truth_pub.publish(
             pose4_to_pose_stamped(self.sim.camera_pose(), stamp, self._param('base_frame')))
+        if self.sim.part_present:   # the part frame: origin on its top face, x along it
+            x, y, yaw = self.sim.part_pose()
+            self._part_truth_pub.publish(pose4_to_pose_stamped(
+                [x, y, self.sim.block_top_z, yaw], stamp, self._param('base_frame')))
 
     def destroy_node(self):
         """Release the renderer with the node."""

@@ -14,7 +14,9 @@ SMALL_SIM = {'width': 64, 'height': 48}
 
 
 def spec(**changes):
-    return CollectSpec(samples=6, seed=3, sim=SMALL_SIM).replace(**changes)
+    """A small base-frame (the paper's labels) spec."""
+    return CollectSpec(samples=6, seed=3, sim=SMALL_SIM, frame='base',
+                       rz_deg=35.0).replace(**changes)
 
 
 @pytest.fixture(scope='module')
@@ -36,7 +38,7 @@ def test_written_dataset_reads_back_with_documented_layout(small):
     text = (small / 'labels.csv').read_text().splitlines()
     comments = [line for line in text if line.startswith('#')]
     assert text[0] == comments[0] and any('metres' in line for line in comments)
-    assert 'index,file,x,y,z,rz' in text
+    assert 'index,file,x,y,z,rz,valid' in text and data.valid.all()
     meta = json.loads((small / 'metadata.json').read_text())
     assert meta['spec']['seed'] == 3 and meta['spec']['randomize'] is False
     assert meta['intrinsics']['width'] == 64 and meta['intrinsics']['fx'] > 0
@@ -171,9 +173,11 @@ def test_resized_cache_is_written_once_and_reused(small):
 
 def test_config_file_defaults_match_the_issue_and_flags_override():
     default = load_spec()
-    assert default.standoff_m == (0.23, 0.42)
-    assert default.x_offset_m == default.y_offset_m == 0.05 and default.rz_deg == 35.0
-    assert default.randomize is False and default.sim_config().width == 480
+    assert default.standoff_m == (0.23, 0.42) and default.frame == 'part'
+    assert default.x_offset_m == default.y_offset_m == 0.05 and default.rz_deg == 180.0
+    assert default.part_yaw_deg == 180.0 and 0 < default.negatives < 0.5
+    assert default.randomize is True and default.variant == 'train'
+    assert default.sim_config().width == 480
     changed = load_spec(seed=5, standoff_m=[0.25, 0.3], sim={'width': 100})
     assert changed.seed == 5 and changed.standoff_m == (0.25, 0.3)
     assert changed.sim_config().width == 100 and changed.sim_config().height == 360
@@ -194,3 +198,57 @@ def test_collect_cli_reports_errors_without_a_traceback(tmp_path, capsys):
     from cnn_ibvs_ros import cli
     assert cli.main(['collect', '--out', str(tmp_path / 'x'), '--samples', '0']) == 1
     assert 'samples must be a positive integer' in capsys.readouterr().err
+
+
+@pytest.fixture(scope='module')
+def part_set(tmp_path_factory):
+    """Part-frame labels, randomised, half of them negatives."""
+    part = CollectSpec(samples=12, seed=5, sim=SMALL_SIM, negatives=0.5, randomize=True)
+    return collect(tmp_path_factory.mktemp('ds') / 'part', part, workers=1, progress=False)
+
+
+def test_part_frame_labels_are_relative_to_the_part_and_flag_negatives(part_set):
+    data = ds.Dataset(part_set)
+    assert data.frame == 'part' and data.metadata['labels']['frame_id'] == 'part'
+    ranges = data.pose_ranges
+    assert ranges['rz'] == pytest.approx([-math.pi, math.pi])    # any relative heading
+    assert ranges['z'] == pytest.approx([0.23, 0.42])             # standoff above the part top
+    positives = data.poses[data.valid]
+    assert 0 < len(positives) < len(data)                         # both kinds present
+    reach = math.hypot(0.05, 0.05)
+    assert np.all(np.abs(positives[:, :2]) <= reach + 1e-9)
+    assert np.all((positives[:, 2] >= 0.23 - 1e-3) & (positives[:, 2] <= 0.42 + 1e-3))
+    assert len(set(np.round(positives[:, 3], 3))) == len(positives)
+
+
+def test_part_frame_label_matches_the_rendered_scene():
+    from cnn_ibvs_ros.sim import MH5Sim, SimConfig
+    part = CollectSpec(samples=3, seed=5, sim=SMALL_SIM, negatives=0.0)
+    sim = MH5Sim(SimConfig(**SMALL_SIM))
+    try:
+        ranges = dataset_collect.pose_ranges(part, sim.block_xy_yaw, sim.block_top_z)
+        image, label, valid = dataset_collect.render_sample(sim, part, ranges, 1)
+        assert valid and sim.part_visibility() == 1.0
+        np.testing.assert_allclose(label, sim.part_relative_camera_pose())
+        # the same label from the base poses of camera and part
+        from cnn_ibvs_ros.sim import part_relative_pose
+        np.testing.assert_allclose(
+            part_relative_pose(sim.camera_pose(), sim.part_pose(), sim.block_top_z), label)
+        assert sim.part_pose()[:2] != sim.block_xy_yaw[:2]      # the part was moved
+    finally:
+        sim.close()
+
+
+def test_version_1_labels_without_the_valid_column_read_as_valid(small, tmp_path):
+    import shutil
+    old = tmp_path / 'v1'
+    shutil.copytree(small, old)
+    lines = (old / 'labels.csv').read_text().splitlines()
+    (old / 'labels.csv').write_text('\n'.join(
+        line if line.startswith('#') else line.rsplit(',', 1)[0] for line in lines) + '\n')
+    meta = json.loads((old / 'metadata.json').read_text())
+    meta['format_version'] = 1
+    (old / 'metadata.json').write_text(json.dumps(meta))
+    data = ds.Dataset(old)
+    assert data.valid.all() and len(data) == 6
+    np.testing.assert_allclose(data.poses, ds.Dataset(small).poses)

@@ -98,6 +98,7 @@ class LookupStream(nn.Module):
         super().__init__()
         self.table = torch.as_tensor(table, dtype=torch.float32)
         self.input_size = (8, 8)
+        self.head_kind = 'pose'
 
     def forward(self, images):
         return self.table[(images[:, 0, 0, 0] > 0).long()]
@@ -187,3 +188,21 @@ def test_bench_net_prints_json_figures(capsys):
     assert figures['net']['p50_ms'] > 0
     assert figures['predict']['p99_ms'] >= figures['predict']['p50_ms']
     assert figures['train']['images_per_s'] > 0
+
+
+def test_part_head_encodes_the_heading_on_the_circle_and_decodes_validity():
+    ranges = {'x': (-0.07, 0.07), 'y': (-0.07, 0.07), 'z': (0.23, 0.42), 'rz': (-math.pi, math.pi)}
+    stream = build_network('default', head='part').eval()
+    assert stream.head_kind == 'part' and stream.head[-1].out_features == 6
+    model = TwoStreamNet(stream, PoseNormalizer(ranges))
+    poses = np.array([[0.01, -0.02, 0.3, math.pi - 0.01], [0.0, 0.0, 0.25, -math.pi + 0.01]])
+    targets = model.encode(poses)
+    assert targets.shape == (2, 5)
+    np.testing.assert_allclose(targets[:, 3:], np.stack([np.cos(poses[:, 3]), np.sin(poses[:, 3])], 1))
+    raw = torch.cat([torch.as_tensor(targets, dtype=torch.float32),
+                     torch.tensor([[4.0], [-4.0]])], dim=1)
+    decoded, validity = model.decode(raw)
+    np.testing.assert_allclose(decoded.numpy(), poses, atol=1e-6)   # both sides of +-pi
+    assert validity[0] > 0.98 and validity[1] < 0.02
+    torch_targets = model.encode(torch.as_tensor(poses))
+    np.testing.assert_allclose(torch_targets.numpy(), targets, atol=1e-12)
