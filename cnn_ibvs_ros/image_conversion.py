@@ -4,10 +4,15 @@ No rclpy here: messages are read by duck typing (``height``, ``width``, ``encodi
 ``data``) and ``sensor_msgs`` is imported only inside :func:`rgb_to_image_msg`.
 
 Decoding accepts the 8-bit encodings in :data:`CHANNELS` and honours ``step`` row padding;
-everything else (16-bit, float, Bayer, YUV, compressed) raises :class:`ImageConversionError`.
+everything else (16-bit, float, Bayer, YUV, compressed) raises :class:`ImageConversionError`,
+as does a header whose size does not match its data.  Each error has a ``kind`` (one of
+:data:`ERROR_KINDS`), so callers can throttle their warnings per kind of problem
+(:class:`WarningThrottle`): a second kind of bad frame is reported, not hidden by the first.
 """
 import array
+import math
 import os
+import time
 
 import numpy as np
 
@@ -15,8 +20,36 @@ import numpy as np
 CHANNELS = {'rgb8': 3, 'bgr8': 3, 'mono8': 1, 'rgba8': 4, 'bgra8': 4}
 
 
+ERROR_KINDS = ('encoding', 'size', 'data', 'file', 'array', 'other')
+
+
 class ImageConversionError(ValueError):
-    """An image message or file that cannot be turned into an RGB array; the message says why."""
+    """An image message or file that cannot be turned into an RGB array; the message says why.
+
+    ``kind``: 'encoding' (unsupported), 'size' (empty, step too small, or header and data sizes
+    disagree), 'data' (not a byte buffer), 'file' (image files), 'array' (rgb_to_image_msg).
+    """
+
+    def __init__(self, message, kind='other'):
+        super().__init__(message)
+        self.kind = kind
+
+
+class WarningThrottle:
+    """At most one report per ``period`` seconds (monotonic) for each kind of problem."""
+
+    def __init__(self, period=5.0, clock=time.monotonic):
+        self.period = float(period)
+        self._clock = clock
+        self._last = {}
+
+    def ready(self, kind):
+        """True (and the kind's period restarts) when a report of ``kind`` may go out now."""
+        now = self._clock()
+        if now - self._last.get(kind, -math.inf) < self.period:
+            return False
+        self._last[kind] = now
+        return True
 
 
 def image_msg_to_rgb(msg):
@@ -24,30 +57,33 @@ def image_msg_to_rgb(msg):
 
     Accepts the encodings in :data:`CHANNELS`; rows may be padded (``step`` > width * channels).
     Raises ImageConversionError naming the problem for an unknown encoding, a zero size, a
-    ``step`` too small for the width, or ``data`` shorter than ``step * height``.
+    ``step`` too small for the width, or ``data`` whose length is not ``step * height`` (a
+    header that describes other data than it carries: decoding it would misplace every pixel).
     """
     encoding = msg.encoding.lower()
     if encoding not in CHANNELS:
         raise ImageConversionError(
-            f"unsupported encoding '{msg.encoding}' (accepted: {', '.join(CHANNELS)})")
+            f"unsupported encoding '{msg.encoding}' (accepted: {', '.join(CHANNELS)})",
+            'encoding')
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
     if height <= 0 or width <= 0:
-        raise ImageConversionError(f'empty image ({width}x{height})')
+        raise ImageConversionError(f'empty image ({width}x{height})', 'size')
     channels = CHANNELS[encoding]
     row_bytes = width * channels
     if step < row_bytes:
         raise ImageConversionError(
             f'step {step} is less than width*channels = {width}*{channels} = {row_bytes} '
-            f'for {msg.encoding}')
+            f'for {msg.encoding}', 'size')
     try:
         buf = np.frombuffer(msg.data, dtype=np.uint8)
     except (TypeError, ValueError) as exc:
-        raise ImageConversionError(f'data is not a byte buffer: {exc}') from None
-    if buf.size < step * height:
+        raise ImageConversionError(f'data is not a byte buffer: {exc}', 'data') from None
+    if buf.size != step * height:
         raise ImageConversionError(
-            f'truncated data: {buf.size} bytes for step*height = {step}*{height} = '
-            f'{step * height}')
-    pixels = buf[:step * height].reshape(height, step)[:, :row_bytes].reshape(
+            f"{'truncated' if buf.size < step * height else 'oversized'} data: {buf.size} bytes "
+            f'for step*height = {step}*{height} = {step * height} (header {width}x{height} '
+            f'{msg.encoding})', 'size')
+    pixels = buf.reshape(height, step)[:, :row_bytes].reshape(
         height, width, channels)
     if encoding == 'rgb8':
         return pixels.copy()
@@ -72,7 +108,8 @@ def rgb_to_image_msg(image, stamp=None, frame_id=''):
     image = np.asarray(image)
     if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
         raise ImageConversionError(
-            f'expected an (H, W, 3) uint8 RGB array, got shape {image.shape} dtype {image.dtype}')
+            f'expected an (H, W, 3) uint8 RGB array, got shape {image.shape} dtype {image.dtype}',
+            'array')
     msg = Image()
     if stamp is not None:
         msg.header.stamp = stamp
@@ -97,13 +134,13 @@ def load_image_file(path):
 
     path = os.fspath(path)
     if not os.path.exists(path):
-        raise ImageConversionError(f"image file '{path}': no such file")
+        raise ImageConversionError(f"image file '{path}': no such file", 'file')
     if not os.path.isfile(path):
-        raise ImageConversionError(f"image file '{path}': not a regular file")
+        raise ImageConversionError(f"image file '{path}': not a regular file", 'file')
     if not os.access(path, os.R_OK):
-        raise ImageConversionError(f"image file '{path}': permission denied")
+        raise ImageConversionError(f"image file '{path}': permission denied", 'file')
     bgr = cv2.imread(path, cv2.IMREAD_COLOR)
     if bgr is None:
         raise ImageConversionError(
-            f"image file '{path}': not a readable image (cv2.imread could not decode it)")
+            f"image file '{path}': not a readable image (cv2.imread could not decode it)", 'file')
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)

@@ -31,6 +31,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 
+from cnn_ibvs_ros.image_conversion import WarningThrottle
 from cnn_ibvs_ros.node_main import run_node
 from cnn_ibvs_ros.msg_conversions import (pose_cov_stamped_to_estimate, pose_stamped_to_pose4,
                                           twist4_to_twist_stamped)
@@ -146,7 +147,7 @@ class ServoControllerNode(Node):
         self._last_stamp = None
         self._gaps = 0
         self._estimate_frame = ''
-        self._warned = {}                # kind of problem -> wall time of its last warning
+        self._warnings = WarningThrottle(WARN_PERIOD)
 
         self._cmd_pub = self.create_publisher(TwistStamped, 'cmd_twist', 1)
         self._error_pub = self.create_publisher(TwistStamped, 'servo/error', 10)
@@ -188,9 +189,7 @@ class ServoControllerNode(Node):
     # --- inputs -----------------------------------------------------------------------------
     def _throttled(self, kind, text):
         """Log a warning, throttled per ``kind`` (one throttle per kind of problem)."""
-        now = time.monotonic()
-        if now - self._warned.get(kind, -math.inf) >= WARN_PERIOD:
-            self._warned[kind] = now
+        if self._warnings.ready(kind):
             self.get_logger().warn(text)
 
     def _on_current(self, msg, info):

@@ -10,7 +10,7 @@ from geometry_msgs.msg import PoseStamped, TwistStamped
 from builtin_interfaces.msg import Time
 
 from cnn_ibvs_ros.image_conversion import (
-    ImageConversionError, image_msg_to_rgb, load_image_file, rgb_to_image_msg)
+    ImageConversionError, WarningThrottle, image_msg_to_rgb, load_image_file, rgb_to_image_msg)
 from cnn_ibvs_ros.msg_conversions import (
     pose4_to_pose_stamped, pose_stamped_to_pose4, twist4_to_twist_stamped,
     twist_stamped_to_twist4)
@@ -60,22 +60,43 @@ def test_decoded_array_owns_its_memory():
     np.testing.assert_array_equal(out, RGB)
 
 
-@pytest.mark.parametrize('change, problem', [
-    ({'encoding': '16UC1'}, "unsupported encoding '16UC1'"),
-    ({'encoding': 'yuv422'}, 'unsupported encoding'),
-    ({'height': 0}, 'empty image'),
-    ({'width': 0}, 'empty image'),
-    ({'step': 20}, 'step 20 is less than width*channels'),
-    ({'data': RGB.tobytes()[:-1]}, 'truncated data: 104 bytes'),
-    ({'data': b''}, 'truncated data'),
-    ({'data': [1, 2, 3]}, 'not a byte buffer'),
+@pytest.mark.parametrize('change, problem, kind', [
+    ({'encoding': '16UC1'}, "unsupported encoding '16UC1'", 'encoding'),
+    ({'encoding': 'yuv422'}, 'unsupported encoding', 'encoding'),
+    ({'height': 0}, 'empty image', 'size'),
+    ({'width': 0}, 'empty image', 'size'),
+    ({'step': 20}, 'step 20 is less than width*channels', 'size'),
+    ({'data': RGB.tobytes()[:-1]}, 'truncated data: 104 bytes', 'size'),
+    ({'data': b''}, 'truncated data', 'size'),
+    ({'data': RGB.tobytes() + b'x'}, 'oversized data: 106 bytes', 'size'),
+    ({'data': [1, 2, 3]}, 'not a byte buffer', 'data'),
 ])
-def test_bad_messages_raise_naming_the_problem(change, problem):
+def test_bad_messages_raise_naming_the_problem(change, problem, kind):
     msg = raw_msg(RGB, 'rgb8')
     for key, value in change.items():
         setattr(msg, key, value)
-    with pytest.raises(ImageConversionError, match=problem.replace('*', r'\*')):
+    with pytest.raises(ImageConversionError, match=problem.replace('*', r'\*')) as info:
         image_msg_to_rgb(msg)
+    assert info.value.kind == kind
+
+
+def test_a_header_smaller_than_its_data_is_refused():
+    """A 480x360 frame whose header says 240x180: decoding it would scramble the image."""
+    frame = RNG.integers(0, 256, size=(360, 480, 3), dtype=np.uint8)
+    msg = raw_msg(frame, 'rgb8')
+    msg.width, msg.height, msg.step = 240, 180, 720
+    with pytest.raises(ImageConversionError, match='header 240x180 rgb8') as info:
+        image_msg_to_rgb(msg)
+    assert info.value.kind == 'size'
+
+
+def test_warning_throttle_is_per_kind():
+    now = [0.0]
+    throttle = WarningThrottle(5.0, clock=lambda: now[0])
+    assert throttle.ready('size') and not throttle.ready('size')
+    assert throttle.ready('encoding')          # another kind is not hidden by the first
+    now[0] = 5.0
+    assert throttle.ready('size')
 
 
 def test_round_trip_through_a_real_message():
