@@ -38,3 +38,20 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache
+
+# The suite on a ROS 2 Jazzy machine's Python stack (docs/install.md): PyPI stand-ins for
+# Ubuntu 24.04's apt numpy 1.26 / OpenCV 4.6 / ..., plus only requirements-ros-system.txt.
+SYS_VENV := .venv-ros-system
+SYS_PIP  := $(SYS_VENV)/bin/python -m pip install --quiet -c tools/ubuntu-noble-python.txt
+.PHONY: test-ros-system
+$(SYS_VENV)/.installed: tools/ubuntu-noble-python.txt requirements-ros-system.txt constraints-ros-system.txt requirements-ros.txt requirements-dev.txt setup.py package.xml
+	$(PYTHON) -m venv $(SYS_VENV)
+	$(SYS_PIP) --upgrade pip
+	$(SYS_PIP) -r tools/ubuntu-noble-python.txt
+	$(SYS_PIP) $$(grep '^torch' requirements.txt) -r requirements-ros-system.txt -r requirements-ros.txt -r requirements-dev.txt
+	$(SYS_PIP) --no-deps -e .
+	PIP_CONSTRAINT=$(abspath tools/ubuntu-noble-python.txt) $(SYS_VENV)/bin/python tools/build_ros_msgs.py
+	$(SYS_VENV)/bin/python -c "import numpy, cv2; assert numpy.__version__.startswith('1.26') and cv2.__version__.startswith('4.6'), (numpy.__version__, cv2.__version__)"
+	touch $@
+test-ros-system: $(SYS_VENV)/.installed
+	$(ROS_ENV) AMENT_PREFIX_PATH=$(abspath $(SYS_VENV)) $(SYS_VENV)/bin/python -m pytest $(PYTEST_ARGS)

@@ -16,6 +16,7 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
@@ -28,7 +29,7 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <!-- torch, mujoco and rosbags have no rosdep keys that resolve on every platform: install
-       them with `pip install -r requirements.txt` (README, "With ROS 2 Jazzy installed"). -->
+       them into a venv with system site packages from requirements-ros-system.txt (docs/install.md). -->
 
   <test_depend>python3-pytest</test_depend>
 
