@@ -19,6 +19,7 @@ COMMANDS = {
     'bench-sim': ('cnn_ibvs_ros.bench_sim', 'simulator figures: physics real-time factor, frames/s'),
     'bench-net': ('cnn_ibvs_ros.bench_net', 'network inference latency and training throughput'),
     'bench-loop': ('cnn_ibvs_ros.bench_loop', 'image-to-estimate / image-to-command latency over DDS'),
+    'faults': ('cnn_ibvs_ros.faults', 'fault injection on the running loop (kills, garbage, clock stop) and a soak'),
     'stream-check': ('cnn_ibvs_ros.stream_check', 'do camera frames of real sizes cross DDS between processes'),
 }
 

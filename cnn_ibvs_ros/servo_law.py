@@ -119,13 +119,18 @@ class ServoConfig:
     delay_compensation: predict the pose forward from the image stamp with the commands sent
         since (see the module docstring).
 
+    Default speed limits: after a node dies the command in flight still arrives and acts for
+    the simulator's command_timeout (50 ms); at 0.1 m/s per axis (0.17 m/s diagonally) that
+    is 9 mm of travel, 14 mm with a frame of delivery delay (the simulator's 0.25 m/s clamps:
+    22 and 36 mm).  docs/safety.md has the measurements and the cost in convergence speed.
+
     Default gains, chosen by measurement (`cnn_ibvs demo`, README): at 30 Hz the per-frame gain
     is K = gain / 30 = 0.33; without delay e[k+1] = (1 - K) e[k], and the predictor keeps it so
     with a frame or two of latency.
     """
 
     gains: tuple = (10.0, 10.0, 10.0, 10.0)
-    max_speed: tuple = (0.25, 0.25, 0.25, 1.5)
+    max_speed: tuple = (0.1, 0.1, 0.1, 1.0)
     tolerances: tuple = (0.0005, 0.0005, 0.0005, math.radians(0.2))
     converge_cycles: int = 5
     hysteresis: float = 2.0

@@ -7,8 +7,10 @@
     # per-frame gain gain/30 = 0.33 at 30 Hz estimates.  Bounded by 0.5 * estimate_rate.
     gains: [10.0, 10.0, 10.0, 10.0]
     # Per-axis speed limits, m/s for x, y, z and rad/s for rz; each axis is clamped on its own.
-    # At most the simulator's clamps (0.25 m/s, 1.5 rad/s); lower them for a real arm near parts.
-    max_speed: [0.25, 0.25, 0.25, 1.5]
+    # At most the simulator's clamps (0.25 m/s, 1.5 rad/s).  0.1 m/s bounds the travel after a
+    # node dies to 9-14 mm (50 ms of command_timeout + the command in flight, 0.17 m/s
+    # diagonally; docs/safety.md); 0.25 m/s converges faster from far but travels 22-36 mm.
+    max_speed: [0.1, 0.1, 0.1, 1.0]
     # Convergence: every |e| under these (0.5 mm, 0.5 mm, 0.5 mm, 0.2 deg) for converge_cycles
     # consecutive estimates; left again only when some |e| exceeds hysteresis * tolerance.
     tolerances: [0.0005, 0.0005, 0.0005, 0.0034906585039886592]

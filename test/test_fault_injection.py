@@ -1,0 +1,57 @@
+"""Fault injection on the whole loop over DDS (`cnn_ibvs faults`): garbage frames, bad commands,
+nodes killed and restarted mid-servo, a stopped clock.  Bounds on motion, the fault latch, and
+recovery after re-enable; no timing is asserted (the machine may be loaded)."""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from cnn_ibvs_ros.checkpoint import DEFAULT_MODEL_PATH
+from cnn_ibvs_ros.processes import dds_environment
+
+SCENARIOS = ('garbage', 'bad-commands', 'kill-estimator', 'kill-controller', 'restart-sim',
+             'clock-stop')
+
+
+@pytest.fixture(scope='module')
+def report():
+    if not DEFAULT_MODEL_PATH.is_file():
+        pytest.skip('no shipped model')
+    cmd = [sys.executable, '-m', 'cnn_ibvs_ros.cli', 'faults', '--json', '--scenarios', *SCENARIOS]
+    env = dds_environment(dict(os.environ, MUJOCO_GL=os.environ.get('MUJOCO_GL', 'egl')))
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    return json.loads(result.stdout.splitlines()[-1])
+
+
+def test_garbage_frames_do_not_move_a_converged_arm(report):
+    for kind in ('noise', 'black', 'white'):
+        assert report['garbage'][kind]['motion_mm'] < 2.0, report['garbage']
+
+
+def test_bad_commands_do_not_move_the_arm(report):
+    assert report['bad-commands']['motion_mm'] < 0.1, report['bad-commands']
+
+
+@pytest.mark.parametrize('name, state', [('kill-estimator', 'fault'),
+                                         ('kill-controller', 'disabled')])
+def test_a_killed_node_stops_the_arm_and_nothing_moves_until_re_enabled(report, name, state):
+    figures = report[name]
+    assert figures['travel_after_kill_mm'] < 30.0, figures    # 15 mm target, frame-lag slack
+    assert figures['state_after_restart'] == state, figures
+    assert figures['travel_after_restart_mm'] < 0.5, figures
+    assert figures['recovered_after_enable_s'] >= 0.0, figures  # converged after ~/enable
+
+
+def test_a_restarted_simulator_is_not_servoed_without_re_enable(report):
+    figures = report['restart-sim']
+    assert figures['state_after_restart'] == 'fault', figures
+    assert figures['travel_after_restart_mm'] < 0.5, figures
+
+
+def test_a_stopped_clock_is_a_fault_and_diagnostics_keep_coming(report):
+    figures = report['clock-stop']
+    assert figures['state_after_resume'] == 'fault', figures
+    assert figures['diagnostics_hz_in_outage'] > 0.0, figures
