@@ -131,7 +131,8 @@ class MH5SimNode(Node):
         self._truth_pub = self.create_publisher(PoseStamped, 'ground_truth/camera_pose', 10)
         self._part_truth_pub = self.create_publisher(PoseStamped, 'ground_truth/part_pose', 10)
         self._clock_pub = self.create_publisher(Clock, '/clock', 10)
-        self.create_subscription(TwistStamped, 'cmd_twist', self._on_command, 10)
+        # depth 1: only the newest command counts; a backlog would keep a dead controller's arm moving
+        self.create_subscription(TwistStamped, 'cmd_twist', self._on_command, 1)
         self.create_subscription(PoseStamped, '~/teleport', self._on_teleport, 10)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(Trigger, '~/teleport_random', self._on_teleport_random)
