@@ -11,6 +11,10 @@ from cnn_ibvs_ros import gl_preload, sim as sim_module
 
 
 def test_sim_imports_triton_before_it_makes_its_renderer(tmp_path, monkeypatch):
+    # the real triton (where installed) first: this process renders below, and later tests
+    # import it through torch._dynamo
+    monkeypatch.setattr(gl_preload, '_done', False)
+    gl_preload.preload_before_gl()
     fake = tmp_path / 'triton'
     fake.mkdir()
     (fake / '__init__.py').write_text('LOADED = True\n')
