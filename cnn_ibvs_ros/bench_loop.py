@@ -15,10 +15,11 @@ import json
 import time
 
 import rclpy
-from geometry_msgs.msg import PoseStamped, TwistStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo
 
+from cnn_ibvs_ros.faults import controller_parameters
 from cnn_ibvs_ros.loop_client import LoopClient
 from cnn_ibvs_ros.processes import NodeGroup
 from cnn_ibvs_ros.timing import latency_stats
@@ -37,7 +38,7 @@ class LatencyProbe(LoopClient):
         self.recording = False
         for kind, msg_type, topic, qos in (
                 ('image', CameraInfo, 'camera/camera_info', qos_profile_sensor_data),
-                ('estimate', PoseStamped, 'pose_estimate/current', 10),
+                ('estimate', PoseWithCovarianceStamped, 'pose_estimate/current', 10),
                 ('command', TwistStamped, 'servo/error', 10),
                 ('truth', PoseStamped, 'ground_truth/camera_pose', 10)):
             self.create_subscription(msg_type, topic, self._recorder(kind), qos)
@@ -69,7 +70,7 @@ def latency_figures(arrivals):
 def measure(duration=60.0, model='', warmup=5.0, log=print):
     """Run the loop for ``duration`` s after ``warmup`` s; return the figures."""
     params = {'pose_estimator': {'use_sim_time': True, 'model_path': model},
-              'servo_controller': {'use_sim_time': True}}
+              'servo_controller': dict(controller_parameters(model), use_sim_time=True)}
     with NodeGroup(params) as nodes:
         rclpy.init()
         probe = LatencyProbe(check=nodes.check_alive)

@@ -18,6 +18,8 @@ simulator's ground truth:
   SIGCONT.
 * ``restarts``       -- ``--restarts`` times: SIGKILL the estimator and start it again; time
   until its estimates arrive here (from its start, and from its "model loaded" line).
+* ``delay``          -- ``--trials`` servo trials each as the machine is, and with two CPU hogs,
+  with delay compensation on and off: estimates to convergence (steps) and overshoot.
 
 ``--soak MINUTES`` instead repeats teach / move / servo cycles with a fault injected every
 third cycle, and reports crashes, resident memory of each node and image -> command latency.
@@ -35,6 +37,8 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Bool
@@ -49,7 +53,7 @@ from cnn_ibvs_ros.timing import latency_stats
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SCENARIOS = ('garbage', 'bad-commands', 'kill-estimator', 'kill-controller', 'restart-sim',
-             'clock-stop', 'restarts')
+             'clock-stop', 'restarts', 'delay')
 GOAL = np.array([0.40, 0.0, 0.36, 0.0])               # base_link, inside the trained range
 FAR = np.array([0.03, -0.03, 0.06, math.radians(20)])  # start offset: saturated for a while
 TELEPORT_TOLERANCE = 2e-4
@@ -96,10 +100,21 @@ class FaultDriver(LoopClient):
         self.create_subscription(Bool, 'servo/converged', self._on_converged, LATCHED)
         self.create_subscription(CameraInfo, 'camera/camera_info', self._stamp_in(self.images),
                                  qos_profile_sensor_data)
-        self.create_subscription(TwistStamped, 'servo/error', self._stamp_in(self.commands), 10)
+        self.create_subscription(TwistStamped, 'servo/error', self._on_error, 10)
+        self.errors = []                 # servo/error of the current trial
         self.image_pub = self.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
         self.cmd_pub = self.create_publisher(TwistStamped, 'cmd_twist', 10)
         self.teleport_pub = self.create_publisher(PoseStamped, 'mh5_sim/teleport', 10)
+        self._record_command = self._stamp_in(self.commands)
+        self.params_client = self.create_client(SetParameters, 'servo_controller/set_parameters')
+
+    def set_controller(self, **values):
+        """Set controller parameters at run time; RuntimeError if refused."""
+        request = SetParameters.Request(
+            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+        for result in self.call(self.params_client, request).results:
+            if not result.successful:
+                raise RuntimeError(f'servo_controller refused {values}: {result.reason}')
 
     # -- callbacks -----------------------------------------------------------------------
     def _on_truth(self, msg):
@@ -117,6 +132,11 @@ class FaultDriver(LoopClient):
 
     def _on_converged(self, msg):
         self.converged = msg.data
+
+    def _on_error(self, msg):
+        self._record_command(msg)
+        t = msg.twist
+        self.errors.append(np.array([t.linear.x, t.linear.y, t.linear.z, t.angular.z]))
 
     def _stamp_in(self, table):
         def record(msg):
@@ -364,6 +384,53 @@ def scenario_restarts(driver, nodes, count):
             'within_5_s': sum(t <= 5.0 for t in after_ready)}
 
 
+def _trial(driver, offset, tolerances, timeout=30.0):
+    """One servo trial from goal + offset: (steps to stay in tolerance, overshoot in mm/deg)."""
+    driver.prepare(offset)
+    driver.errors.clear()
+    try:
+        driver.converge(timeout)
+    except TimeoutError:
+        return None, None
+    errors = np.array(driver.errors)
+    outside = [i for i, e in enumerate(errors) if np.any(np.abs(e) >= tolerances)]
+    steps = outside[-1] + 1 if outside else 0
+    first = errors[0]
+    beyond = np.max(-errors * np.sign(first), axis=0)       # past the goal, per axis
+    scale = np.array([1e3, 1e3, 1e3, 180.0 / math.pi])
+    return steps, [round(float(v), 2) for v in np.maximum(beyond, 0.0) * scale]
+
+
+def scenario_delay(driver, nodes, trials, seed=0):
+    """Steps and overshoot: as the machine is / with two CPU hogs, compensation on / off."""
+    import subprocess
+    rng = np.random.default_rng(seed)
+    offsets = [np.array([*rng.uniform(-0.03, 0.03, 2), rng.uniform(-0.06, 0.06),
+                         math.radians(rng.uniform(-20, 20))]) for _ in range(trials)]
+    tolerances = np.array([0.0005, 0.0005, 0.0005, math.radians(0.2)])
+    result = {}
+    for load in ('as_is', 'two_hogs'):
+        hogs = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+                for _ in range(2 if load == 'two_hogs' else 0)]
+        try:
+            for compensation in (True, False):
+                driver.set_controller(delay_compensation=compensation)
+                runs = [_trial(driver, offset, tolerances) for offset in offsets]
+                steps = [s for s, _ in runs if s is not None]
+                result[f'{load}, compensation {"on" if compensation else "off"}'] = {
+                    'converged': f'{len(steps)}/{trials}',
+                    'median_steps': float(np.median(steps)) if steps else None,
+                    'steps': steps,
+                    'max_overshoot_mm_mm_mm_deg': np.max([o for _, o in runs if o], axis=0)
+                    .tolist() if steps else None}
+        finally:
+            for hog in hogs:
+                hog.kill()
+                hog.wait()
+    driver.set_controller(delay_compensation=True)
+    return result
+
+
 RUNNERS = {
     'garbage': scenario_garbage,
     'bad-commands': scenario_bad_commands,
@@ -372,6 +439,7 @@ RUNNERS = {
     'restart-sim': scenario_restart_sim,
     'clock-stop': scenario_clock_stop,
     'restarts': scenario_restarts,
+    'delay': scenario_delay,
 }
 
 
@@ -418,19 +486,21 @@ def soak(driver, nodes, minutes, seed=0, log=print):
                      for k in driver.commands if k in driver.images]
         windows.append((time.monotonic(), latencies))
         for name, proc in nodes.processes.items():
-            rss[name].append(_rss_mb(proc.process.pid))
+            rss[name].append((proc.process.pid, _rss_mb(proc.process.pid)))
         cycles += 1
     nodes.check_alive()
     first = [v for t, lat in windows if t - windows[0][0] < 60.0 for v in lat]
     last = [v for t, lat in windows if windows[-1][0] - t < 60.0 for v in lat]
     memory = {}
-    for name, values in rss.items():
-        values = [v for v in values if v is not None]
-        if name == 'pose_estimator':      # restarted: its own first cycle after the last restart
-            values = values[-max(1, len(values) // 3):]
-        if values:
-            memory[name] = {'first_mb': round(values[0], 1), 'last_mb': round(values[-1], 1),
-                            'growth_pct': round(100.0 * (values[-1] / values[0] - 1.0), 1)}
+    for name, samples in rss.items():       # the longest-lived process of each node
+        pids = [pid for pid, mb in samples if mb is not None]
+        if not pids:
+            continue
+        pid = max(set(pids), key=pids.count)
+        values = [mb for p, mb in samples if p == pid and mb is not None]
+        memory[name] = {'first_mb': round(values[0], 1), 'last_mb': round(values[-1], 1),
+                        'growth_pct': round(100.0 * (values[-1] / values[0] - 1.0), 1),
+                        'samples': len(values)}
     return {'minutes': minutes, 'cycles': cycles, 'not_converged': failures,
             'crashes': 0, 'memory': memory,
             'latency_first_minute': latency_stats(first),
@@ -444,6 +514,8 @@ def add_arguments(parser):
                         metavar='NAME', help=f'scenarios to run (default all: {", ".join(SCENARIOS)})')
     parser.add_argument('--restarts', type=int, default=20,
                         help='estimator restarts of the restarts scenario (default 20)')
+    parser.add_argument('--trials', type=int, default=5,
+                        help='servo trials per condition of the delay scenario (default 5)')
     parser.add_argument('--soak', type=float, default=0.0, metavar='MINUTES',
                         help='instead of the scenarios, MINUTES of cycles with faults')
     parser.add_argument('--model', default='', help="checkpoint ('' = the shipped model)")
@@ -480,7 +552,7 @@ def run(args):
             else:
                 for name in args.scenarios:
                     log(f'{name} ...')
-                    extra = (args.restarts,) if name == 'restarts' else ()
+                    extra = {'restarts': (args.restarts,), 'delay': (args.trials,)}.get(name, ())
                     report[name] = RUNNERS[name](driver, nodes, *extra)
                     log(f'  {json.dumps(report[name])}')
         except (RuntimeError, TimeoutError) as exc:

@@ -55,3 +55,19 @@ def test_a_stopped_clock_is_a_fault_and_diagnostics_keep_coming(report):
     figures = report['clock-stop']
     assert figures['state_after_resume'] == 'fault', figures
     assert figures['diagnostics_hz_in_outage'] > 0.0, figures
+
+
+def test_controller_parameters_follow_the_checkpoint():
+    if not DEFAULT_MODEL_PATH.is_file():
+        pytest.skip('no shipped model')
+    from cnn_ibvs_ros.checkpoint import load_estimator
+    from cnn_ibvs_ros.faults import controller_parameters
+    from cnn_ibvs_ros.servo_law import ServoConfig
+
+    params = controller_parameters()
+    estimator = load_estimator(None, 'cpu')
+    assert params['reference_frame'] == estimator.reference_frame
+    for i, name in enumerate(('x', 'y', 'z')):
+        low, high = estimator.pose_ranges[name]
+        assert params['trusted_min'][i] < low < high < params['trusted_max'][i]
+    ServoConfig(**params)                       # a valid controller configuration

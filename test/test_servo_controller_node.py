@@ -358,3 +358,20 @@ def test_command_is_stamped_with_the_node_clock(harness):
     assert h.errors[-1].header.stamp.sec == 1234
     status = h.wait_state('servoing')
     assert float(values(status)['image age (s)']) == pytest.approx(0.0)
+
+
+def test_the_config_file_holds_the_node_defaults():
+    """config/servo_controller.yaml documents every parameter with the node's own default."""
+    from pathlib import Path
+
+    import yaml
+
+    from cnn_ibvs_ros.servo_controller_node import _check_parameters, _parameter_table
+
+    path = Path(__file__).resolve().parents[1] / 'config' / 'servo_controller.yaml'
+    document = yaml.safe_load(path.read_text())['/**/servo_controller']['ros__parameters']
+    defaults = {name: default for name, default, _ in _parameter_table()}
+    assert set(document) == set(defaults)
+    for name, value in document.items():
+        assert type(value) is type(defaults[name]) and value == pytest.approx(defaults[name]), name
+    assert _check_parameters(document) is None
