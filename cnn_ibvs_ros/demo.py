@@ -43,6 +43,14 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TELEPORT_TOLERANCE = 2e-4   # m / rad: the arm has arrived at a teleport target
 METHODS = ('cnn', 'orb')
+# The controller's reference frame and trust range for each estimator method (the estimator's
+# `method` and the controller's `reference_frame` must agree; see docs/nodes.md).
+METHOD_CONTROLLER_PARAMS = {
+    'cnn': {'reference_frame': 'part', 'trusted_min': [-0.06, -0.06, 0.20, -math.pi],
+            'trusted_max': [0.06, 0.06, 0.45, math.pi]},
+    'orb': {'reference_frame': 'goal_camera', 'trusted_min': [-0.06, -0.06, -0.10, -math.pi],
+            'trusted_max': [0.06, 0.06, 0.10, math.pi]},
+}
 NO_PART_WAIT_S = 2.0        # wall seconds the arm is watched in the no_part scenario
 NO_PART_TRAVEL_MM = 2.0     # the no_part scenario passes when the camera moved less
 
@@ -73,7 +81,7 @@ class DemoDriver(LoopClient):
         self.sim_services = {name: self.create_client(Trigger, f'mh5_sim/{name}')
                              for name in ('reset', 'remove_part', 'randomize_scene')}
         self.param_clients = {node: self.create_client(SetParameters, f'{node}/set_parameters')
-                              for node in ('mh5_sim', 'pose_estimator')}
+                              for node in ('mh5_sim', 'pose_estimator', 'servo_controller')}
         self.controller_params = self.create_client(GetParameters, 'servo_controller/get_parameters')
         self.tolerances = None
 
@@ -345,6 +353,8 @@ def _run(args):
             for n, (trial, method) in enumerate(plan, 1):
                 if method != method_now:
                     driver.set_params('pose_estimator', method=method)
+                    if method == 'orb' or not args.model:   # another model: --set overrides
+                        driver.set_params('servo_controller', **METHOD_CONTROLLER_PARAMS[method])
                     method_now = method
                 result = driver.run_trial(trial, method, args.timeout, ranges)
                 results.append(result)

@@ -1,10 +1,13 @@
 """``cnn_ibvs evaluate``: per-DOF error of a checkpoint on fresh or stored images.
 
 By default it renders a fresh held-out set with the sampling code of ``cnn_ibvs collect``
-(same ranges, scene and image size as the model's training set, a different seed), or it
-reads a dataset directory with ``--dataset``.  It prints MAE, median and 95th percentile of
-the absolute error per DOF in mm / deg beside the paper's MAE, saves a predicted-vs-true plot
-and, with ``--json``, prints the figures as JSON instead of the table.
+(same ranges, scene and image size as the model's training set, a different seed and, for
+randomised training sets, the ``eval`` randomisation variant: platform surfaces no training
+image shows), or it reads a dataset directory with ``--dataset``.  It prints MAE, median and
+95th percentile of the absolute error per DOF in mm / deg (over the images whose part is fully
+in view) beside the paper's MAE, the validity classifier's false-accept rate (negatives taken
+as valid) and false-reject rate (positives refused), saves a predicted-vs-true plot and, with
+``--json``, prints the figures as JSON instead of the table.
 """
 import json
 import sys
@@ -23,6 +26,7 @@ PAPER_MAE = {'x': 3.72, 'y': 3.58, 'z': 4.02, 'rz': 3.02}   # mm, mm, mm, deg (p
 UNITS = {'x': 'mm', 'y': 'mm', 'z': 'mm', 'rz': 'deg'}
 DEFAULT_SEED = 1000
 DEFAULT_SAMPLES = 500
+DEFAULT_GARBAGE = 200
 
 
 def error_stats(predicted, true):
@@ -56,25 +60,28 @@ def validity_stats(validity, valid, threshold=0.5):
 
 
 def render_heldout(spec, input_size, workers=1, progress=True):
-    """Render all samples of ``spec`` -> (images resized to ``input_size``, true poses)."""
+    """Render all samples of ``spec`` -> (images resized to ``input_size``, true poses, valid)."""
     from tqdm import tqdm
     width, height = input_size
     images = np.empty((spec.samples, height, width, 3), np.uint8)
     poses = np.empty((spec.samples, 4))
-    for index, pose, image in tqdm(
+    valid = np.empty(spec.samples, bool)
+    for index, pose, ok, image in tqdm(
             dataset_collect.render_samples(spec, range(spec.samples), workers),
             total=spec.samples, desc='render', unit='img', disable=not progress):
         images[index] = resize_images(image, input_size)[0]
-        poses[index] = pose
-    return images, poses
+        poses[index], valid[index] = pose, ok
+    return images, poses, valid
 
 
-def heldout_spec(metadata, seed, samples, randomize=None, config=None):
-    """The model's training-set CollectSpec with a new seed / size (config file as fallback)."""
+def heldout_spec(metadata, seed, samples, randomize=None, config=None, variant='eval'):
+    """The model's training-set CollectSpec with a new seed / size and the ``variant``
+    randomisation set (config file as fallback)."""
     stored = metadata.get('metadata', {}).get('dataset', {}).get('spec')
     spec = (dataset_collect.CollectSpec.from_dict(stored) if stored
             else dataset_collect.load_spec(config))
-    return spec.replace(seed=seed, samples=samples, randomize=randomize), stored
+    return spec.replace(seed=seed, samples=samples, randomize=randomize,
+                        variant=variant), stored
 
 
 def plot_predictions(path, predicted, true, stats, title):
@@ -136,6 +143,12 @@ def add_arguments(parser):
                              '(default: %(default)s)')
     parser.add_argument('--randomize', action='store_true', default=None,
                         help='render with domain randomisation (default: as the training set)')
+    parser.add_argument('--garbage', type=int, default=DEFAULT_GARBAGE,
+                        help='synthetic garbage frames (noise, black, white, flat, gradients) '
+                             'scored for false accepts (default: %(default)s)')
+    parser.add_argument('--variant', choices=dataset_collect.SCENE_VARIANTS, default='eval',
+                        help='randomisation set of fresh renders (default: eval, disjoint from '
+                             'the training surfaces)')
     parser.add_argument('--config', type=Path, default=None,
                         help='dataset YAML for models that do not record their dataset spec')
     parser.add_argument('--workers', type=int, default=dataset_collect.default_workers(),
@@ -155,7 +168,7 @@ def evaluate(args, progress=True):
         data = Dataset(args.dataset)
         count = len(data) if args.samples is None else min(args.samples, len(data))
         images = data.images(resize_images, estimator.input_size, progress=progress)[:count]
-        poses = data.poses[:count]
+        poses, valid = data.poses[:count], data.valid[:count]
         source = {'dataset': str(data.directory), 'fingerprint': data.fingerprint,
                   'samples': count}
         if data.fingerprint == info.get('metadata', {}).get('dataset', {}).get('fingerprint'):
@@ -163,24 +176,38 @@ def evaluate(args, progress=True):
                   'held-out', file=sys.stderr)
     else:
         samples = DEFAULT_SAMPLES if args.samples is None else args.samples
-        spec, stored = heldout_spec(info, args.seed, samples, args.randomize, args.config)
+        spec, stored = heldout_spec(info, args.seed, samples, args.randomize, args.config,
+                                    args.variant)
         if stored and stored.get('seed') == spec.seed:
             print(f'warning: seed {spec.seed} is the training set\'s seed: these poses were '
                   f'trained on; choose another --seed', file=sys.stderr)
-        images, poses = render_heldout(spec, estimator.input_size, args.workers, progress)
+        images, poses, valid = render_heldout(spec, estimator.input_size, args.workers, progress)
         source = {'rendered': True, 'seed': spec.seed, 'samples': spec.samples,
-                  'randomize': spec.randomize}
-    predicted = predict_in_batches(estimator, images)
-    stats = error_stats(predicted, poses)
+                  'randomize': spec.randomize, 'variant': spec.variant,
+                  'negatives': spec.negatives if spec.frame == 'part' else 0.0}
+    predicted, validity = predict_in_batches(estimator, images)
+    if not valid.any():
+        raise ValueError('no image of the set has the part fully in view: nothing to score')
+    stats = error_stats(predicted[valid], poses[valid])
+    checks = validity_stats(validity, valid, estimator.min_confidence)
+    if args.garbage:
+        junk = dataset_collect.synthetic_garbage(args.garbage, estimator.input_size,
+                                                 np.random.default_rng(args.seed))
+        junk_validity = predict_in_batches(estimator, junk)[1]
+        checks['garbage_false_accept'] = float(np.mean(junk_validity >= estimator.min_confidence))
+        checks['garbage_frames'] = int(args.garbage)
     model_path = Path(info['path'])
     plot = None
     if not args.no_plot:
         plot = args.plot or Path(f'{model_path.stem}_evaluation.png')
-        plot_predictions(plot, predicted, poses, stats,
-                         f'{model_path.name} ({info["preset"]}) on {len(poses)} images')
+        plot_predictions(plot, predicted[valid], poses[valid], stats,
+                         f'{model_path.name} ({info["preset"]}, frame '
+                         f'{estimator.reference_frame}) on {int(valid.sum())} images with '
+                         f'the part in view')
         plot = str(plot)
     return {'model': str(model_path), 'preset': info['preset'],
-            'input_size': list(estimator.input_size), 'source': source, 'stats': stats,
+            'input_size': list(estimator.input_size), 'frame': estimator.reference_frame,
+            'source': source, 'stats': stats, 'validity': checks,
             'units': UNITS, 'paper_mae': PAPER_MAE, 'plot': plot}
 
 
@@ -200,6 +227,12 @@ def run(args):
     print(f'model {result["model"]} (preset {result["preset"]}, input {width}x{height}): '
           f'{source["samples"]} images, {where}')
     print(format_table(result['stats']))
+    v = result['validity']
+    print(f'validity: '
+          f'false accepts {v["false_accept"]:.2%} of {v["negatives"]} negatives, '
+          f'false rejects {v["false_reject"]:.2%} of {v["positives"]} positives'
+          + (f'; false accepts {v["garbage_false_accept"]:.2%} of {v["garbage_frames"]} garbage '
+             f'frames' if 'garbage_frames' in v else ''))
     if result['plot']:
         print(f'plot {result["plot"]}')
     return 0

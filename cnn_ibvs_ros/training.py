@@ -42,6 +42,7 @@ from torch import nn
 from cnn_ibvs_ros.checkpoint import (PoseEstimator, add_torch_arguments, apply_torch_arguments,
                                      resolve_device, save_checkpoint)
 from cnn_ibvs_ros.dataset import Dataset, DatasetError
+from cnn_ibvs_ros.dataset_collect import synthetic_garbage
 from cnn_ibvs_ros.evaluation import (UNITS, error_stats, format_mae, predict_in_batches,
                                      validity_stats)
 from cnn_ibvs_ros.network import PRESETS, TwoStreamNet, build_network, preprocess, resize_images
@@ -99,29 +100,6 @@ def split_indices(count, val_count, seed):
     """Seeded shuffle -> (train indices, validation indices)."""
     order = np.random.default_rng(seed).permutation(count)
     return np.sort(order[val_count:]), np.sort(order[:val_count])
-
-
-def synthetic_garbage(count, size, rng):
-    """``count`` frames a broken camera sends, (count, H, W, 3) uint8 at ``size`` (W, H):
-    uniform noise, black, white, flat colours, colour gradients and blocky noise."""
-    width, height = size
-    out = np.empty((count, height, width, 3), np.uint8)
-    for i in range(count):
-        kind = rng.integers(5)
-        if kind == 0:
-            out[i] = rng.integers(0, 256, (height, width, 3))
-        elif kind == 1:
-            out[i] = rng.choice([0, 255]) if rng.uniform() < 0.5 else rng.integers(0, 256, 3)
-        elif kind == 2:
-            ramp = np.linspace(0.0, 1.0, width)[None, :, None] * rng.uniform(-255, 255, 3)
-            out[i] = np.clip(rng.uniform(0, 255, 3) + ramp, 0, 255)
-        elif kind == 3:
-            blocks = rng.integers(0, 256, (height // 8 + 1, width // 8 + 1, 3))
-            out[i] = np.repeat(np.repeat(blocks, 8, 0), 8, 1)[:height, :width]
-        else:
-            grey = rng.integers(0, 256, (height, width, 1))
-            out[i] = np.clip(grey * rng.uniform(0.1, 1.0) + rng.uniform(0, 128), 0, 255)
-    return out
 
 
 def batch_loss(model, raw, targets, valid):

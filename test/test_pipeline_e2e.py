@@ -1,6 +1,10 @@
-"""A tiny collect -> train -> evaluate run through the ``cnn_ibvs`` CLI."""
+"""A tiny collect -> train -> evaluate run through the ``cnn_ibvs`` CLI, and the same training
+under ``torchrun`` with two CPU processes (DistributedDataParallel, gloo)."""
 import csv
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import torch
@@ -16,12 +20,13 @@ def test_collect_train_evaluate(tmp_path, capsys):
     data_dir, model = tmp_path / 'data', tmp_path / 'run' / 'model.pt'
     assert cli.main(['collect', '--out', str(data_dir), '--samples', '24', '--seed', '1',
                      '--width', '96', '--height', '72', '--workers', '1']) == 0
-    assert len(Dataset(data_dir)) == 24
+    data = Dataset(data_dir)
+    assert len(data) == 24 and data.frame == 'part' and not data.valid.all()
 
     assert cli.main(['train', '--dataset', str(data_dir), '--out', str(model), '--epochs', '12',
                      '--batch-size', '5', '--val', '4', '--threads', '1', '--device', 'cpu']) == 0
     out = capsys.readouterr().out
-    assert 'best epoch' in out and 'rz' in out
+    assert 'best epoch' in out and 'rz' in out and 'false accepts' in out
     with open(model.with_name('model.history.csv')) as f:
         history = list(csv.DictReader(f))
     assert len(history) == 12
@@ -34,12 +39,16 @@ def test_collect_train_evaluate(tmp_path, capsys):
     assert meta['dataset']['fingerprint'] == Dataset(data_dir).fingerprint
     assert meta['dataset']['spec']['seed'] == 1 and meta['intrinsics']['width'] == 96
     assert set(meta['metrics']['val_mae']) == {'x', 'y', 'z', 'rz'}
+    assert meta['frame'] == 'part' and estimator.reference_frame == 'part'
 
     plot = tmp_path / 'eval.png'
     assert cli.main(['evaluate', '--model', str(model), '--samples', '8', '--seed', '77',
                      '--workers', '1', '--device', 'cpu', '--plot', str(plot), '--json']) == 0
     report = json.loads(capsys.readouterr().out)
-    assert report['source'] == {'rendered': True, 'seed': 77, 'samples': 8, 'randomize': False}
+    assert report['source'] == {'rendered': True, 'seed': 77, 'samples': 8, 'randomize': True,
+                                'variant': 'eval', 'negatives': 0.15}
+    assert set(report['validity']) >= {'false_accept', 'false_reject', 'garbage_false_accept'}
+    assert report['frame'] == 'part'
     assert report['paper_mae'] == {'x': 3.72, 'y': 3.58, 'z': 4.02, 'rz': 3.02}
     for name in ('x', 'y', 'z', 'rz'):
         stats = report['stats'][name]
@@ -60,3 +69,22 @@ def test_cli_errors_are_one_line_messages(tmp_path, capsys):
     assert 'missing.pt: no such checkpoint file' in capsys.readouterr().err
     assert cli.main(['train', '--dataset', str(tmp_path / 'nothing')]) == 1
     assert 'no such dataset directory' in capsys.readouterr().err
+
+
+def test_training_under_torchrun_with_two_cpu_processes(tmp_path):
+    data_dir, model = tmp_path / 'data', tmp_path / 'ddp' / 'model.pt'
+    assert cli.main(['collect', '--out', str(data_dir), '--samples', '16', '--seed', '2',
+                     '--width', '96', '--height', '72', '--workers', '1']) == 0
+    cmd = [sys.executable, '-m', 'torch.distributed.run', '--nproc_per_node', '2',
+           '--master_port', str(29500 + os.getpid() % 1000), '-m', 'cnn_ibvs_ros.cli', 'train',
+           '--dataset', str(data_dir), '--out', str(model), '--epochs', '2', '--batch-size', '4',
+           '--val', '4', '--threads', '1', '--device', 'cpu', '--no-plot']
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=300,
+                            env=dict(os.environ, OMP_NUM_THREADS='1'))
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    assert 'on 2 processes' in result.stdout                 # rank 0 reports, once
+    assert result.stdout.count('best epoch') == 1
+    estimator = load_estimator(model, device='cpu')
+    assert estimator.metadata['metadata']['training']['processes'] == 2
+    with open(model.with_name('model.history.csv')) as f:
+        assert len(list(csv.DictReader(f))) == 2

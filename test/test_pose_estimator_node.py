@@ -1,4 +1,6 @@
-"""pose_estimator node, in process: estimates, bad frames, the three goal routes, clear_goal."""
+"""pose_estimator node, in process: estimates and their validity, bad frames, the three goal
+routes, invalid goals refused, clear_goal, the no-goal announcement, the method switch."""
+import math
 import threading
 import time
 
@@ -8,7 +10,7 @@ import pytest
 import rclpy
 import torch
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
@@ -18,7 +20,7 @@ from std_srvs.srv import Trigger
 
 from cnn_ibvs_ros.checkpoint import load_estimator, save_checkpoint
 from cnn_ibvs_ros.image_conversion import rgb_to_image_msg
-from cnn_ibvs_ros.msg_conversions import pose_stamped_to_pose4
+from cnn_ibvs_ros.msg_conversions import pose_cov_stamped_to_estimate, pose_stamped_to_pose4
 from cnn_ibvs_ros.network import build_network
 from cnn_ibvs_ros.normalization import PoseNormalizer
 from cnn_ibvs_ros.pose_estimator_node import LATCHED_QOS, PoseEstimatorNode
@@ -48,6 +50,19 @@ def model_path(tmp_path_factory):
                                  'rz': (-1.0, 1.0)})
     return save_checkpoint(tmp_path_factory.mktemp('model') / 'tiny.pt',
                            build_network('default'), normalizer)
+
+
+@pytest.fixture(scope='module')
+def blind_model_path(tmp_path_factory):
+    """An untrained part-head checkpoint whose validity logit is always very negative."""
+    torch.manual_seed(0)
+    network = build_network('default', head='part')
+    with torch.no_grad():
+        network.head[-1].bias[5] = -50.0
+    normalizer = PoseNormalizer({'x': (-0.07, 0.07), 'y': (-0.07, 0.07), 'z': (0.23, 0.42),
+                                 'rz': (-math.pi, math.pi)})
+    return save_checkpoint(tmp_path_factory.mktemp('model') / 'blind.pt', network, normalizer,
+                           metadata={'frame': 'part'})
 
 
 @pytest.fixture(scope='module')
@@ -82,14 +97,20 @@ class Harness:
         self.camera = self.tester.create_publisher(Image, 'camera/image_raw',
                                                    qos_profile_sensor_data)
         self.goal_image = self.tester.create_publisher(Image, 'goal_image', 1)
-        self.current, self.goals = [], []
-        self.tester.create_subscription(PoseStamped, 'pose_estimate/current',
+        self.current, self.goals, self.no_goals = [], [], []
+        self.tester.create_subscription(PoseWithCovarianceStamped, 'pose_estimate/current',
                                         self.current.append, 10)
-        self.subscribe_goal(self.goals)
+        self.subscribe_goal(self.goals, self.no_goals)
         self.params = AsyncParameterClient(self.tester, 'pose_estimator')
 
-    def subscribe_goal(self, sink):
-        return self.tester.create_subscription(PoseStamped, 'pose_estimate/goal', sink.append,
+    def subscribe_goal(self, sink, no_goal_sink=None):
+        """Goals go to ``sink``, the all-NaN "no goal" messages to ``no_goal_sink``."""
+        def route(msg):
+            if np.isfinite(pose_stamped_to_pose4(msg)).all():
+                sink.append(msg)
+            elif no_goal_sink is not None:
+                no_goal_sink.append(msg)
+        return self.tester.create_subscription(PoseStamped, 'pose_estimate/goal', route,
                                                LATCHED_QOS)
 
     def spin_until(self, condition, timeout=TIMEOUT_S, every=None):
@@ -137,8 +158,8 @@ def make_harness(model_path):
     rclpy.init(context=context)
     made = []
 
-    def make(**params):
-        made.append(Harness(context, model_path, **params))
+    def make(model=model_path, **params):
+        made.append(Harness(context, model, **params))
         return made[-1]
 
     yield make
@@ -149,9 +170,12 @@ def make_harness(model_path):
 
 def assert_pose(msg, expected, frame_id='base_link'):
     assert msg.header.frame_id == frame_id
-    q = msg.pose.orientation
+    pose = getattr(msg.pose, 'pose', msg.pose)
+    q = pose.orientation
     assert (q.x, q.y) == (0.0, 0.0) and q.z ** 2 + q.w ** 2 == pytest.approx(1.0)
-    np.testing.assert_allclose(pose_stamped_to_pose4(msg), expected, atol=1e-5)
+    read = (pose_cov_stamped_to_estimate(msg)[0] if isinstance(msg, PoseWithCovarianceStamped)
+            else pose_stamped_to_pose4(msg))
+    np.testing.assert_allclose(read, expected, atol=1e-5)
 
 
 def test_estimate_carries_image_stamp_and_matches_the_network(make_harness, reference):
@@ -159,6 +183,8 @@ def test_estimate_carries_image_stamp_and_matches_the_network(make_harness, refe
     msg = h.estimate_for(rgb_to_image_msg(CURRENT, stamp(7), 'camera_optical_frame'))
     assert msg.header.stamp == stamp(7)
     assert_pose(msg, reference(CURRENT))
+    _, valid, variances = pose_cov_stamped_to_estimate(msg)
+    assert valid and np.all(np.isfinite(variances)) and np.all(variances > 0)
 
 
 def raw_image(pixels, encoding, sec, pad=0):
@@ -275,24 +301,53 @@ def test_goal_image_path_at_run_time_and_bad_paths_refused(
 def test_clear_goal_publishes_a_latched_nan_goal(make_harness, goal_file):
     h = make_harness(goal_image_path=str(goal_file))
     assert h.spin_until(lambda: h.goals)
-    assert np.isfinite(pose_stamped_to_pose4(h.goals[-1])).all()
+    before = len(h.no_goals)
     response = h.trigger('clear_goal')
     assert response.success and response.message == 'goal cleared'
     assert h.node.goal_pose is None
-    late = []
-    h.subscribe_goal(late)
-    for sink in (h.goals, late):           # the current and a late subscriber are told
-        assert h.spin_until(lambda: sink and np.isnan(pose_stamped_to_pose4(sink[-1])).all())
+    late, late_none = [], []
+    h.subscribe_goal(late, late_none)
+    assert h.spin_until(lambda: len(h.no_goals) > before)   # the current subscriber is told
+    assert h.spin_until(lambda: late_none) and not late     # and so is a late one
     assert h.trigger('clear_goal').message == 'there was no goal'
 
 
-def test_frame_id_parameter_and_read_only_model(make_harness):
-    h = make_harness(frame_id='world')
-    assert h.estimate_for(rgb_to_image_msg(CURRENT, stamp(1))).header.frame_id == 'world'
-    assert h.set_param('frame_id', 'base').successful
-    assert h.estimate_for(rgb_to_image_msg(CURRENT, stamp(2))).header.frame_id == 'base'
-    result = h.set_param('frame_id', '')
-    assert not result.successful and 'frame_id' in result.reason
+def test_a_started_estimator_announces_that_it_has_no_goal(make_harness):
+    h = make_harness()
+    assert h.spin_until(lambda: h.no_goals)   # latched: an old goal elsewhere is void
+    assert not h.goals and h.node.goal_pose is None
+
+
+def test_invalid_estimates_carry_infinite_variances_and_goals_are_refused(
+        make_harness, blind_model_path, goal_file):
+    h = make_harness(model=blind_model_path)
+    msg = h.estimate_for(rgb_to_image_msg(CURRENT, stamp(1)))
+    assert msg.header.frame_id == 'part'
+    _, valid, variances = pose_cov_stamped_to_estimate(msg)
+    assert not valid and np.all(np.isinf(variances))
+    assert h.node.frame_counts['invalid'] == 1
+    response = h.trigger('capture_goal')
+    assert not response.success and 'refused' in response.message
+    assert 'not (fully) in view' in response.message
+    assert h.node.goal_pose is None and not h.goals
+    result = h.set_param('goal_image_path', str(goal_file))   # loads fine, estimate refused
+    assert result.successful
+    h.spin_until(lambda: False, timeout=0.5)
+    assert not h.goals and h.node.goal_pose is None
+
+
+def test_method_switch_to_the_classical_baseline_clears_the_goal(make_harness, goal_file):
+    h = make_harness(goal_image_path=str(goal_file))
+    assert h.spin_until(lambda: h.goals)
+    assert h.estimate_for(rgb_to_image_msg(CURRENT, stamp(1))).header.frame_id == 'base_link'
+    before = len(h.no_goals)
+    assert h.set_param('method', 'orb').successful
+    assert h.spin_until(lambda: len(h.no_goals) > before) and h.node.goal_pose is None
+    msg = h.estimate_for(rgb_to_image_msg(CURRENT, stamp(2)))
+    assert msg.header.frame_id == 'goal_camera'
+    assert not pose_cov_stamped_to_estimate(msg)[1]          # no goal: invalid
+    result = h.set_param('method', 'sift')
+    assert not result.successful and 'method' in result.reason
     assert not h.set_param('model_path', '/tmp/other.pt').successful
 
 
