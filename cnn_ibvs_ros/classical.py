@@ -134,7 +134,7 @@ class ClassicalEstimator:
 
     def __init__(self, intrinsics=None, goal_depth=0.31, orb_fast_threshold=5, max_features=1000,
                  min_inliers=25, ratio=0.8, ransac_threshold_px=2.0, detect_scale=1.0,
-                 min_inlier_ratio=0.2, min_spread=0.05, scale_range=(0.5, 2.0), n_levels=5,
+                 min_inlier_ratio=0.3, min_spread=0.085, scale_range=(0.5, 2.0), n_levels=5,
                  scale_factor=1.2):
         self.intrinsics = dict(intrinsics) if intrinsics is not None else default_intrinsics()
         for key in ('fx', 'fy', 'cx', 'cy', 'width', 'height'):
@@ -448,6 +448,8 @@ def main(argv=None):
     parser.add_argument('--levels', type=int, default=5)
     parser.add_argument('--detect-scale', type=float, default=1.0)
     parser.add_argument('--threads', type=int, default=None, help='cv2.setNumThreads')
+    parser.add_argument('--noise', type=float, default=0.0, help='std (grey levels) of Gaussian '
+                        'noise added to the goal and current images of the pairs')
     args = parser.parse_args(argv)
     os.environ.setdefault('MUJOCO_GL', 'egl')
     from cnn_ibvs_ros.sim import MH5Sim, SimConfig
@@ -474,6 +476,9 @@ def main(argv=None):
         image = sim.render().copy()
         truth = _relative(goal_pose, sim.camera_pose())
         sim.reset_appearance()
+        if args.noise > 0:
+            goal_image, image = (np.clip(im + rng.normal(0.0, args.noise, im.shape), 0, 255)
+                                 .astype(np.uint8) for im in (goal_image, image))
         est.set_goal_depth(depth)
         est.estimate_goal(goal_image)
         for _ in range(max(1, args.repeat)):
@@ -487,7 +492,7 @@ def main(argv=None):
         errors[lights].append(np.append(err[:3] * 1e3, math.degrees(err[3])))
     print(f'{args.pairs} pairs (offsets up to 30 mm xy, 60 mm z, 20 deg), '
           f'max_features={args.max_features}, FAST threshold {args.fast_threshold}, '
-          f'{args.levels} levels, detect_scale {args.detect_scale}')
+          f'{args.levels} levels, detect_scale {args.detect_scale}, noise std {args.noise}')
     print(f'invalid: {len(invalid)} {invalid if invalid else ""}')
     print('| pairs | n | x mm med / p95 / max | y mm | z mm | Rz deg |')
     print('|---|---|---|---|---|---|')

@@ -154,6 +154,40 @@ def test_light_change_keeps_the_estimate(sim, estimator, renders):
     assert np.all(err_mm < 1.0) and err_deg < 0.2, (e.pose, truth)
 
 
+def test_sensor_noise_on_both_images(renders):
+    rng = np.random.default_rng(5)
+
+    def noisy(image):   # Gaussian noise, std 8 grey levels (the 'noise' scenario)
+        return np.clip(image + rng.normal(0.0, 8.0, image.shape), 0, 255).astype(np.uint8)
+
+    image, truth = renders.at(CASES['combined'][0])
+    est = ClassicalEstimator(goal_depth=renders.goal_pose[2] - PLATFORM_TOP_Z)
+    assert est.estimate_goal(noisy(renders.goal_image)).valid
+    e = est.estimate(noisy(image))
+    assert e.valid, e.reason
+    err_mm, err_deg = _errors(e, truth)     # measured over 6 noise seeds: <= 1.1 mm, 0.14 deg
+    assert np.all(err_mm < 2.5) and err_deg < 0.5, (e.pose, truth)
+
+
+def test_a_moved_part_is_ignored_the_world_pose_is_returned(sim, estimator, renders):
+    """The documented limit: the platform's texture outvotes the part."""
+    if not hasattr(sim, 'set_part_pose'):
+        pytest.skip('this MH5Sim cannot move the part')
+    bx, by, byaw = sim.block_xy_yaw
+    offset = (0.01, -0.01, 0.02, 5 * DEG)
+    try:
+        sim.set_part_pose(bx + 0.015, by - 0.01, byaw + 0.3)
+        sim.place(_in_goal_frame(GOAL, offset))
+        image = sim.render().copy()
+        truth = true_relative(renders.goal_pose, sim.camera_pose())
+    finally:
+        sim.set_part_pose(bx, by, byaw)
+    e = estimator.estimate(image)
+    assert e.valid, e.reason
+    err_mm, err_deg = _errors(e, truth)     # the camera's motion in the world, not to the part
+    assert np.all(err_mm < 1.0) and err_deg < 0.2, (e.pose, truth)
+
+
 def test_resized_images_use_scaled_intrinsics(estimator, renders):
     image, truth = renders.at(CASES['combined'][0])
     small = ClassicalEstimator(goal_depth=estimator.goal_depth)
