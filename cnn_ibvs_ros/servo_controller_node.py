@@ -78,8 +78,9 @@ def _parameter_table():
          'consecutive estimates with every |e| under tolerance to converge (>= 1)'),
         ('hysteresis', cfg.hysteresis,
          'converged is kept while every |e| <= hysteresis * tolerance (>= 1)'),
-        ('input_timeout', cfg.input_timeout, f'an estimate older than this (s, wall and node '
-         f'time; 2 / estimate_rate .. {MAX_INPUT_TIMEOUT:g}) is lost: fault after motion'),
+        ('input_timeout', cfg.input_timeout, f'an estimate older than this (s of node time, of '
+         f'wall time once the clock stops; 2 / estimate_rate .. {MAX_INPUT_TIMEOUT:g}) is lost: '
+         f'fault after motion'),
         ('estimate_rate', cfg.estimate_rate,
          'rate of the estimates (Hz, <= 1000): bounds the gains and input_timeout'),
         ('jump_tolerance', list(cfg.jump_tolerance), f'trust gate: largest change [x, y, z, rz]'

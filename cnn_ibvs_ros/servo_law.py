@@ -18,7 +18,9 @@ predictor for the integrator plant), so a frame or two of latency does not make 
 
 :class:`ServoController` is the state machine around the law; time is passed in explicitly, a
 monotonic wall time ``now`` (freshness: works when ``/clock`` stops) and the node's clock
-``ros_now`` (sim time; image stamps and command stamps are on it):
+``ros_now`` (sim time; image stamps and command stamps are on it).  Input age counts on the
+node's clock, so a simulator slower than real time is not taken for lost input, and on wall
+time once that clock has not advanced for ``input_timeout``:
 
 * ``disabled``    -- not enabled; zero velocity.
 * ``idle``        -- enabled, no current estimate has arrived yet; zero velocity.
@@ -107,8 +109,8 @@ class ServoConfig:
     tolerances: convergence tolerances on |e_i|, m and rad (> 0).
     converge_cycles: consecutive in-tolerance estimates needed to declare convergence (>= 1).
     hysteresis: converged is kept while every |e_i| <= hysteresis * tolerances[i] (>= 1).
-    input_timeout: an estimate older than this (s, by arrival, on wall and on node time) is
-        stale; 2 / estimate_rate <= input_timeout <= MAX_INPUT_TIMEOUT.
+    input_timeout: an estimate older than this (s, by arrival, on the node's clock; on wall time
+        once that clock has stopped for as long) is stale; 2 / estimate_rate .. MAX_INPUT_TIMEOUT.
     estimate_rate: the rate estimates come at (Hz); bounds the gains and the timeout.
     jump_tolerance: the trust gate's allowance (m, rad) for a change between trusted
         estimates beyond the commanded motion (0 < tol <= MAX_JUMP_TOLERANCE).
@@ -261,6 +263,7 @@ class ServoController:
         self._sample = None
         self._arrival = None            # (now, ros_now) of the latest sample
         self._last_ros_now = None
+        self._clock_moved = None        # wall time the node's clock last advanced
         self._last_stamp = None         # image stamp of the latest sample
         self._untrusted = ''            # why the latest sample is refused ('' = trusted)
         self._trusted = None            # (pose, time) of the last trusted sample
@@ -325,6 +328,8 @@ class ServoController:
                         f'(simulator restarted?)')
             self._trusted = None
             self._commands.clear()
+        if self._last_ros_now is None or ros_now > self._last_ros_now:
+            self._clock_moved = now
         self._last_ros_now = ros_now
         if sample is not None:
             self._take(sample, now, ros_now)
@@ -476,9 +481,13 @@ class ServoController:
             return ServoState.FAULT, f'{self._fault}; call ~/enable to resume'
         if self._sample is None:
             return ServoState.IDLE, 'enabled, waiting for the first current pose estimate'
-        age = max(now - self._arrival[0], ros_now - self._arrival[1])
+        age, stalled = ros_now - self._arrival[1], now - self._clock_moved
+        if stalled > cfg.input_timeout:      # the clock stopped (/clock gone): wall time counts
+            age = max(age, now - self._arrival[0])
         if age > cfg.input_timeout:
-            reason = (f'no current pose estimate for {age:.2f} s '
+            clock = f', the clock stopped {stalled:.2f} s ago' if stalled > cfg.input_timeout \
+                else ''
+            reason = (f'no current pose estimate for {age:.2f} s{clock} '
                       f'(input_timeout {cfg.input_timeout:.2f} s)')
             if self._armed:
                 self._latch('input lost: ' + reason)

@@ -16,8 +16,8 @@
     tolerances: [0.0005, 0.0005, 0.0005, 0.0034906585039886592]
     converge_cycles: 5
     hysteresis: 2.0
-    # An estimate older than this (s, wall and node time) is lost: after motion a latched fault
-    # (one zero twist) until ~/enable.  Between 2 / estimate_rate and 1.0 s.
+    # An estimate older than this (s of node time; of wall time once /clock stops) is lost: after
+    # motion a latched fault (one zero twist) until ~/enable.  Between 2 / estimate_rate and 1 s.
     input_timeout: 0.3
     estimate_rate: 30.0        # Hz the estimates come at: bounds gains and input_timeout
     # Trust gate: the largest change between trusted estimates beyond the commanded motion

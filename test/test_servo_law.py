@@ -132,6 +132,17 @@ def test_a_stopped_node_clock_is_caught_on_wall_time():
     assert ctrl.update(10.2, ros_now=5.0).state is ServoState.SERVOING
     out = ctrl.update(10.4, ros_now=5.0)             # /clock stopped, wall time goes on
     assert out.state is ServoState.FAULT and 'input lost' in out.reason
+    assert 'the clock stopped' in out.reason
+
+
+def test_a_simulator_slower_than_real_time_is_not_lost_input():
+    ctrl = make(input_timeout=0.3)
+    ctrl.update(10.0, est(offset(0.01), 5.0), ros_now=5.0)
+    for k in range(1, 9):                            # 0.1 s of sim time per 0.4 s of wall
+        out = ctrl.update(10.0 + 0.4 * k, est(offset(0.01), 5.0 + 0.1 * k), ros_now=5.0 + 0.1 * k)
+        assert out.state is ServoState.SERVOING, out.reason
+    out = ctrl.update(14.0, ros_now=5.0 + 0.1 * 8 + 0.31)  # sim time goes on, estimates not
+    assert out.state is ServoState.FAULT and 'the clock stopped' not in out.reason
 
 
 @pytest.mark.parametrize('event, words', [
