@@ -30,6 +30,8 @@ from std_srvs.srv import Trigger
 from cnn_ibvs_ros.node_main import run_node
 from cnn_ibvs_ros.checkpoint import CheckpointError, load_estimator
 from cnn_ibvs_ros.classical import ClassicalEstimator
+from cnn_ibvs_ros.estimate import CAMERA_FRAME, PART_FRAME
+from cnn_ibvs_ros.tf_frames import estimated_part_transform
 from cnn_ibvs_ros.image_conversion import ImageConversionError, image_msg_to_rgb, load_image_file
 from cnn_ibvs_ros.msg_conversions import estimate_to_pose_cov_stamped, pose4_to_pose_stamped
 
@@ -106,6 +108,7 @@ class PoseEstimatorNode(Node):
             PoseWithCovarianceStamped, 'pose_estimate/current', 1)
         self._goal_pub = self.create_publisher(PoseStamped, 'pose_estimate/goal', LATCHED_QOS)
         self._publish_no_goal()   # a (re)started estimator has no goal: say so, latched
+        self._tf_pub = self._make_tf_publisher()
         self._image_sub = self.create_subscription(
             Image, 'camera/image_raw', self._on_image, IMAGE_QOS)
         self.create_subscription(Image, 'goal_image', self._on_goal_image, 1)
@@ -142,6 +145,10 @@ class PoseEstimatorNode(Node):
             'estimator: cnn (the network, part-relative) or orb (the classical baseline: ORB '
             'matches + RANSAC similarity against the goal image); a change clears the goal',
             string, constraints='one of: ' + ', '.join(METHODS)))
+        self.declare_parameter('part_frame', 'part', desc(
+            "TF frame of the estimated part: every valid part-relative estimate is sent on /tf "
+            "as <image frame_id> -> part_frame at the image's stamp; '' = no TF",
+            string, read_only=True))
         self.declare_parameter('orb_goal_depth', 0.31, desc(
             'method orb: distance (m) from the goal camera to the platform plane; scales the '
             'translation estimates', ParameterType.PARAMETER_DOUBLE, constraints='in (0.05, 2]'))
@@ -217,6 +224,8 @@ class PoseEstimatorNode(Node):
                                     throttle_duration_sec=WARN_THROTTLE_S)
             return
         self._current_pub.publish(estimate_to_pose_cov_stamped(estimate, msg.header.stamp))
+        if self._tf_pub is not None and estimate.valid and estimate.frame == PART_FRAME:
+            self._publish_part_tf(estimate.pose, msg.header)
         self._count('processed' if estimate.valid else 'invalid')
         if not estimate.valid:
             self.get_logger().warn(f'invalid estimate: {estimate.reason}',
@@ -304,6 +313,32 @@ class PoseEstimatorNode(Node):
         response.message = 'goal cleared' if had_goal else 'there was no goal'
         self.get_logger().info(response.message)
         return response
+
+    def _make_tf_publisher(self):
+        """/tf publisher for the estimated part, or None (part_frame '' or no tf2_msgs)."""
+        if not self.get_parameter('part_frame').value:
+            return None
+        try:
+            from tf2_msgs.msg import TFMessage
+        except ImportError:
+            self.get_logger().warn('tf2_msgs is not installed: the estimated part is not sent '
+                                   'on /tf (see docs/tf_and_description.md)')
+            return None
+        self._tf_message = TFMessage
+        return self.create_publisher(TFMessage, '/tf', 10)
+
+    def _publish_part_tf(self, pose, header):
+        """<camera frame> -> part_frame from a part-relative estimate, at the image's stamp."""
+        from geometry_msgs.msg import TransformStamped
+        frame = estimated_part_transform(pose, header.frame_id or CAMERA_FRAME,
+                                         self.get_parameter('part_frame').value)
+        msg = TransformStamped()
+        msg.header.stamp = header.stamp
+        msg.header.frame_id, msg.child_frame_id = frame.parent, frame.child
+        t, r = msg.transform.translation, msg.transform.rotation
+        t.x, t.y, t.z = frame.translation
+        r.x, r.y, r.z, r.w = frame.rotation
+        self._tf_pub.publish(self._tf_message(transforms=[msg]))
 
     def _switch_method(self, method):
         """Worker: make ``method`` the estimator; the goal is cleared (it was another's)."""

@@ -94,7 +94,7 @@ def add_camera_noise(image, rng, std):
     import cv2
     noise = np.empty(image.shape, np.int16)
     cv2.setRNGSeed(int(rng.integers(2 ** 31)))
-    cv2.randn(noise, 0.0, float(std))
+    cv2.randn(noise, (0.0,) * 3, (float(std),) * 3)   # a scalar std would fill channel 0 only
     return cv2.add(image, noise, dtype=cv2.CV_8U)
 
 

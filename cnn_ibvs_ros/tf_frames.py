@@ -70,3 +70,19 @@ def part_transform(xy_yaw, top_z, parent='base_link', child=PART_TRUTH_FRAME):
     x, y, yaw = (float(v) for v in xy_yaw)
     return FrameTransform(parent, child, (x, y, float(top_z)),
                           (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0)))
+
+
+def estimated_part_transform(camera_in_part, parent='camera_optical_frame', child='part'):
+    """The part seen from the camera: ``parent`` (the optical frame) -> ``child`` (the part).
+
+    ``camera_in_part`` is a part-frame estimate (x, y, z, Rz) of a camera looking straight
+    down (:mod:`cnn_ibvs_ros.estimate`); chained behind base_link -> camera_optical_frame it
+    gives base_link -> part, the estimated part pose a task stack plans its grasp from.
+    """
+    x, y, z, rz = (float(v) for v in camera_in_part)
+    c, s = math.cos(rz), math.sin(rz)
+    camera = np.array([[s, -c, 0.0], [-c, -s, 0.0], [0.0, 0.0, -1.0]])   # optical axes in part
+    matrix = np.eye(4)
+    matrix[:3, :3] = camera.T
+    matrix[:3, 3] = -camera.T @ np.array([x, y, z])
+    return FrameTransform.from_matrix(parent, child, matrix)

@@ -66,6 +66,20 @@ def blind_model_path(tmp_path_factory):
 
 
 @pytest.fixture(scope='module')
+def sure_model_path(tmp_path_factory):
+    """An untrained part-head checkpoint that always says the part is in view."""
+    torch.manual_seed(0)
+    network = build_network('default', head='part')
+    with torch.no_grad():
+        network.head[-1].weight.zero_()
+        network.head[-1].bias.copy_(torch.tensor([0.1, -0.2, 0.0, 0.6, 0.8, 50.0]))
+    normalizer = PoseNormalizer({'x': (-0.07, 0.07), 'y': (-0.07, 0.07), 'z': (0.23, 0.42),
+                                 'rz': (-math.pi, math.pi)})
+    return save_checkpoint(tmp_path_factory.mktemp('model') / 'sure.pt', network, normalizer,
+                           metadata={'frame': 'part'})
+
+
+@pytest.fixture(scope='module')
 def reference(model_path):
     """The same checkpoint outside the node: what the node must publish for an image."""
     estimator = load_estimator(str(model_path), 'cpu')
@@ -365,3 +379,22 @@ def test_destroy_node_joins_the_worker(make_harness):
     h.node.destroy_node()
     h.node = None
     assert not any(t.is_alive() for t in workers)
+
+
+def test_valid_part_estimates_are_sent_on_tf_from_the_camera_frame(make_harness, sure_model_path):
+    tf2_msgs = pytest.importorskip('tf2_msgs.msg')
+    from cnn_ibvs_ros.tf_frames import estimated_part_transform
+    h = make_harness(model=sure_model_path)
+    frames = []
+    h.tester.create_subscription(tf2_msgs.TFMessage, '/tf', frames.append, 10)
+    msg = h.estimate_for(rgb_to_image_msg(CURRENT, stamp(3), 'camera_optical_frame'))
+    pose, valid, _ = pose_cov_stamped_to_estimate(msg)
+    assert valid and msg.header.frame_id == 'part'
+    assert h.spin_until(lambda: frames)
+    tf = frames[-1].transforms[0]
+    assert (tf.header.frame_id, tf.child_frame_id) == ('camera_optical_frame', 'part')
+    assert tf.header.stamp == stamp(3)
+    expected = estimated_part_transform(pose)
+    t, r = tf.transform.translation, tf.transform.rotation
+    np.testing.assert_allclose([t.x, t.y, t.z], expected.translation, atol=1e-9)
+    np.testing.assert_allclose([r.x, r.y, r.z, r.w], expected.rotation, atol=1e-9)

@@ -159,3 +159,61 @@ def test_ik_refuses_unreachable_poses(sim):
 def test_config_rejects_unknown_keys():
     with pytest.raises(ValueError, match='unknown simulator setting'):
         SimConfig.from_dict({'widht': 3})
+
+
+def test_the_part_moves_at_run_time_and_poses_are_measured_relative_to_it(sim):
+    from cnn_ibvs_ros.sim import part_relative_pose, pose_from_part_relative
+    sim.reset_scene()
+    plain = sim.render().copy()
+    assert sim.part_pose() == sim.block_xy_yaw and sim.part_visibility() == 1.0
+    sim.set_part_pose(0.41, 0.015, 2.5)
+    assert sim.part_pose() == pytest.approx((0.41, 0.015, 2.5))
+    assert np.abs(sim.render().astype(int) - plain).mean() > 0.5   # the image shows it
+    rel = sim.part_relative_camera_pose()
+    np.testing.assert_allclose(pose_from_part_relative(rel, sim.part_pose(), sim.block_top_z),
+                               sim.camera_pose(), atol=1e-12)
+    # camera straight above the part's centre: x = y = 0, z = standoff, heading relative to it
+    sim.place([0.41, 0.015, 0.38, 2.0])
+    np.testing.assert_allclose(sim.part_relative_camera_pose(),
+                               [0, 0, 0.38 - sim.block_top_z, -0.5], atol=1e-6)
+    np.testing.assert_allclose(part_relative_pose([0.41, 0.025, 0.3, 2.5], (0.41, 0.015, 2.5),
+                                                  0.0), [0.01 * math.sin(2.5), 0.01 * math.cos(2.5), 0.3, 0], atol=1e-12)
+    with pytest.raises(ValueError, match='off the platform'):
+        sim.set_part_pose(1.5, 0.0, 0.0)
+    sim.reset_scene()
+    sim.reset()
+    np.testing.assert_array_equal(sim.render(), plain)
+
+
+def test_part_visibility_and_removal(sim):
+    sim.reset_scene()
+    assert sim.part_visibility() == 1.0
+    x, y = sim.ground_point(0.0, 60.0)                 # on the left image border
+    sim.set_part_pose(x, y, 0.3)
+    assert 0.0 < sim.part_visibility() < 1.0           # partly out of view
+    sim.set_part_pose(0.65, 0.2, 0.0)
+    assert sim.part_visibility() == 0.0
+    sim.remove_part()
+    assert not sim.part_present and sim.part_visibility() == 0.0
+    sim.reset_scene()
+    assert sim.part_present and sim.part_pose() == sim.block_xy_yaw
+
+
+def test_scene_randomisation_is_seeded_and_reports_what_it_drew(sim):
+    sim.reset_scene()
+    first = sim.randomize_scene(np.random.default_rng(4), 'eval')
+    image = sim.render().copy()
+    again = sim.randomize_scene(np.random.default_rng(4), 'eval')
+    assert first == again and first['platform_surface'] == 'platform_eval'
+    np.testing.assert_array_equal(sim.render(), image)
+    assert sim.randomize_appearance(np.random.default_rng(5))['platform_surface'] != 'platform_eval'
+    with pytest.raises(ValueError, match='variant'):
+        sim.randomize_scene(np.random.default_rng(4), 'test')
+    sim.reset_scene()
+
+
+def test_camera_noise_reaches_every_channel():
+    from cnn_ibvs_ros.sim import add_camera_noise
+    image = np.full((60, 80, 3), 128, np.uint8)
+    noisy = add_camera_noise(image, np.random.default_rng(0), 8.0).astype(float)
+    assert noisy.reshape(-1, 3).std(axis=0) == pytest.approx([8.0] * 3, rel=0.1)
