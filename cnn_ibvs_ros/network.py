@@ -185,20 +185,30 @@ class TwoStreamNet(nn.Module):
         """Raw stream outputs -> ((N, 4) poses in m / rad, (N,) validity probability)."""
         if self.stream.head_kind == 'pose':
             return self.normalizer.denormalize(raw), torch.ones(raw.shape[0], device=raw.device)
-        xyz = self.normalizer.denormalize(torch.cat([raw[:, :3], torch.zeros_like(raw[:, :1])],
-                                                    dim=1))[:, :3]
-        rz = torch.atan2(raw[:, 4], raw[:, 3]).unsqueeze(1)
-        return torch.cat([xyz, wrap_angle_any(rz)], dim=1), torch.sigmoid(raw[:, 5])
+        rz = torch.atan2(raw[:, 4], raw[:, 3])
+        ab = self.normalizer.denormalize(torch.cat([raw[:, :3], torch.zeros_like(raw[:, :1])],
+                                                   dim=1))[:, :3]
+        c, s = torch.cos(rz), torch.sin(rz)   # camera in the part frame = -R(rz) (a, b)
+        x, y = -(c * ab[:, 0] - s * ab[:, 1]), -(s * ab[:, 0] + c * ab[:, 1])
+        return torch.stack([x, y, ab[:, 2], wrap_angle_any(rz)], dim=1), torch.sigmoid(raw[:, 5])
 
     def encode(self, poses):
-        """(N, 4) poses (m / rad) -> regression targets of the head (numpy or torch, float)."""
-        normalized = self.normalizer.normalize(poses)
+        """(N, 4) poses (m / rad) -> regression targets of the head (numpy or torch, float).
+
+        The part head regresses what the image shows directly: the part's centre (a, b) in the
+        camera's heading frame (x = image up, y = left), the standoff and (cos, sin) of the
+        heading; (a, b) = -R(-rz) (x, y) of the camera in the part frame.  Regressing (x, y)
+        itself would ask the network for a product of the part's image position and its
+        orientation; this way each output follows one thing in the image.
+        """
         if self.stream.head_kind == 'pose':
-            return normalized
-        rz = poses[..., 3:]
-        if isinstance(poses, torch.Tensor):
-            return torch.cat([normalized[..., :3], torch.cos(rz), torch.sin(rz)], dim=-1)
-        return np.concatenate([normalized[..., :3], np.cos(rz), np.sin(rz)], axis=-1)
+            return self.normalizer.normalize(poses)
+        lib = torch if isinstance(poses, torch.Tensor) else np
+        x, y, z, rz = (poses[..., k] for k in range(4))
+        c, s = lib.cos(rz), lib.sin(rz)
+        ab = lib.stack([-(c * x + s * y), -(-s * x + c * y), z, lib.zeros_like(z)], -1)
+        normalized = self.normalizer.normalize(ab)
+        return lib.stack([normalized[..., 0], normalized[..., 1], normalized[..., 2], c, s], -1)
 
     def outputs(self, images):
         """(N, 3, H, W) preprocessed images -> ((N, 4) poses, (N,) validity probability)."""
