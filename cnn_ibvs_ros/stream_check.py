@@ -5,7 +5,6 @@ sensor-data QoS once this process's subscriber (the pose estimator's image QoS: 
 keep last 1) has matched; this process counts what arrives.  Run it with and without
 ``FASTRTPS_DEFAULT_PROFILES_FILE`` to see what the transport profile changes.
 """
-import argparse
 import json
 import os
 import subprocess
@@ -92,10 +91,14 @@ def add_arguments(parser):
 
 def run(args):
     """Print one JSON line per size: frames sent and received."""
+    sizes = []
     for size in args.sizes:
         try:
             width, height = (int(v) for v in size.lower().split('x'))
         except ValueError:
-            raise argparse.ArgumentTypeError(f'expected WIDTHxHEIGHT, got {size!r}') from None
+            print(f'cnn_ibvs stream-check: expected WIDTHxHEIGHT, got {size!r}', file=sys.stderr)
+            return 2
+        sizes.append((width, height))
+    for width, height in sizes:
         print(json.dumps(measure(width, height, args.frames, args.rate)), flush=True)
     return 0
