@@ -7,8 +7,8 @@ and ``pose_estimate/goal`` (PoseStamped in the same reference frame, reliable + 
 local, depth 1, so a goal published before this node started still arrives; all-NaN = no goal).
 
 Publishes ``cmd_twist`` (geometry_msgs/TwistStamped in ``command_frame``, m/s and rad/s,
-stamped with this node's clock; the simulator lets it expire ``command_timeout`` after that
-stamp) once per new trusted estimate while servoing, and a single zero twist whenever it stops;
+stamped with this node's clock; the simulator applies each for ``command_timeout`` after its
+arrival) once per new trusted estimate while servoing, and a single zero twist whenever it stops;
 ``servo/error`` (TwistStamped: linear = e_x, e_y, e_z in m, angular.z = e_rz in rad, in the
 reference frame, stamped with the estimate's stamp); ``servo/converged`` (std_msgs/Bool,
 reliable + transient local, on change) and ``/diagnostics`` (on change and at 1 Hz of wall
