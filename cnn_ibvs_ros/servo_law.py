@@ -23,7 +23,8 @@ node's clock, so a simulator slower than real time is not taken for lost input, 
 time once that clock has not advanced for ``input_timeout``:
 
 * ``disabled``    -- not enabled; zero velocity.
-* ``idle``        -- enabled, no current estimate has arrived yet; zero velocity.
+* ``idle``        -- enabled, waiting for the first estimates: nothing moves until two
+  agree (a single garbage frame is never taken as the first reference); zero velocity.
 * ``stale_input`` -- the last estimate is older than ``input_timeout`` (before any motion).
 * ``no_goal``     -- no goal pose (before any motion).
 * ``untrusted``   -- the trust gate refuses the latest estimate: marked invalid, in another
@@ -59,6 +60,8 @@ MAX_FRAME_GAIN = 0.5
 MAX_INPUT_TIMEOUT = 1.0      # s; longer switches the input watchdog off in practice
 MAX_JUMP_TOLERANCE = (0.05, 0.05, 0.05, math.radians(30.0))   # wider switches the gate off
 COMMAND_FRAMES = (CAMERA_FRAME, BASE_FRAME)
+CONFIRM_CANDIDATES = 5       # estimates kept while waiting for two that agree (after enable)
+CONFIRMING = 'enabled, waiting for two current pose estimates that agree'
 
 
 class ServoState(str, enum.Enum):
@@ -267,6 +270,7 @@ class ServoController:
         self._last_stamp = None         # image stamp of the latest sample
         self._untrusted = ''            # why the latest sample is refused ('' = trusted)
         self._trusted = None            # (pose, time) of the last trusted sample
+        self._candidates = []           # recent estimates while none is trusted yet
         self._commands = []             # (ros time, velocity) sent, oldest first
         self._fault = ''
         self._armed = False             # motion commanded since the last enable
@@ -286,6 +290,11 @@ class ServoController:
         return None if self._goal is None else self._goal.copy()
 
     @property
+    def trusted_pose(self):
+        """The last estimate the trust gate accepted (since enable) as a (4,) array, or None."""
+        return None if self._trusted is None else self._trusted[0].copy()
+
+    @property
     def fault_reason(self):
         """Why the controller is latched in ``fault`` ('' when it is not)."""
         return self._fault
@@ -296,6 +305,7 @@ class ServoController:
         self._fault = ''
         self._armed = False
         self._trusted = None
+        self._candidates = []
         self._untrusted = ''
         self._reset_convergence()
 
@@ -433,7 +443,7 @@ class ServoController:
             return (f'pose outside the trusted range on {"xyz"[axis] if axis < 3 else "rz"}: '
                     f'{format_pose(pose)}')
         if self._trusted is None:
-            return ''
+            return self._confirm(pose)
         ref_pose, ref_time = self._trusted
         moved, peak = self._motion(ref_time, sample.image_time)
         deviation = np.abs(pose_error(pose, ref_pose + moved))
@@ -443,6 +453,20 @@ class ServoController:
                     f'beyond the commanded motion (allowed {format_error(allowed)}); waiting '
                     f'for estimates near it, or re-enable to accept the new pose')
         return ''
+
+    def _confirm(self, pose):
+        """With no trusted estimate yet (after enable): '' once two estimates agree, else why.
+
+        A single frame is not trusted as the first reference: a garbage frame taken for it would
+        make every real estimate look like a jump.  Nothing has moved yet, so the estimates must
+        agree within jump_tolerance; the last few are kept, so interleaved garbage is skipped.
+        """
+        tolerance = np.array(self.config.jump_tolerance)
+        if any(np.all(np.abs(pose_error(pose, other)) <= tolerance) for other in self._candidates):
+            self._candidates.clear()
+            return ''
+        self._candidates = (self._candidates + [pose])[-CONFIRM_CANDIDATES:]
+        return CONFIRMING
 
     def _motion(self, t0, t1):
         """(integral of the commanded velocity over [t0, t1], peak |v| in force), per axis."""
@@ -495,6 +519,8 @@ class ServoController:
             return ServoState.STALE_INPUT, reason
         if self._goal is None:
             return ServoState.NO_GOAL, 'no goal pose: capture or publish a goal first'
+        if self._untrusted == CONFIRMING:
+            return ServoState.IDLE, CONFIRMING
         if self._untrusted:
             return ServoState.UNTRUSTED, self._untrusted
         return None, None

@@ -90,10 +90,16 @@ class Harness:
         self.spin_until(lambda: self.node._controller.goal is not None)
 
     def send_current(self, pose4, stamp_sec=7, **kw):
-        """Publish one estimate and wait until the node has acted on it (its error appears)."""
-        count = len(self.errors)
-        self.current_pub.publish(self.estimate(pose4, stamp_sec, **kw))
-        self.spin_until(lambda: len(self.errors) > count)
+        """Publish one estimate and wait until the node has acted on it (its error appears).
+
+        Right after enable an equal estimate goes first: nothing moves until two agree.
+        """
+        controller = self.node._controller
+        first = controller.enabled and controller.trusted_pose is None and kw.get('valid', True)
+        for _ in range(2 if first else 1):
+            count = len(self.errors)
+            self.current_pub.publish(self.estimate(pose4, stamp_sec, **kw))
+            self.spin_until(lambda: len(self.errors) > count)
 
     def call(self, client, request):
         assert client.wait_for_service(timeout_sec=5.0)

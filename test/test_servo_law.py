@@ -33,7 +33,13 @@ def est(pose, t=None, valid=True, frame=FRAME):
 
 
 def feed(ctrl, t, pose, **kw):
-    """One estimate arriving at time t (wall = node clock), its image taken at t."""
+    """One estimate arriving at time t (wall = node clock), its image taken at t.
+
+    Right after enable the first one is preceded by an equal one 1 ms earlier, as the trust gate
+    needs two that agree before anything moves (tested on its own below).
+    """
+    if ctrl.enabled and ctrl.trusted_pose is None and kw.get('valid', True):
+        ctrl.update(t - 1e-3, est(pose, t - 1e-3, **kw))
     return ctrl.update(t, est(pose, t, **kw))
 
 
@@ -104,6 +110,15 @@ def test_idle_until_the_first_estimate():
     assert out.state is ServoState.IDLE and not out.velocity.any()
 
 
+def test_nothing_moves_until_two_estimates_agree():
+    ctrl = make(jump_tolerance=(0.005, 0.005, 0.005, 0.05))
+    garbage, real = offset(0.04, 0.03), offset(0.01)
+    states = [ctrl.update(0.03 * k, est(pose, 0.03 * k)).state
+              for k, pose in enumerate((garbage, real, offset(-0.03), real))]
+    assert states == [ServoState.IDLE] * 3 + [ServoState.SERVOING]
+    assert ctrl.trusted_pose == pytest.approx(real)
+
+
 def test_stale_before_any_motion_is_not_latched():
     ctrl = ServoController(ServoConfig(**WIDE, input_timeout=0.5), enabled=True)
     feed(ctrl, 1.0, offset(0.01))                    # no goal yet: nothing commanded
@@ -128,6 +143,7 @@ def test_input_lost_during_motion_latches_a_fault_until_enable():
 
 def test_a_stopped_node_clock_is_caught_on_wall_time():
     ctrl = make(input_timeout=0.3)
+    ctrl.update(9.99, est(offset(0.01), 4.99), ros_now=4.99)
     ctrl.update(10.0, est(offset(0.01), 5.0), ros_now=5.0)
     assert ctrl.update(10.2, ros_now=5.0).state is ServoState.SERVOING
     out = ctrl.update(10.4, ros_now=5.0)             # /clock stopped, wall time goes on
@@ -153,7 +169,7 @@ def test_a_simulator_slower_than_real_time_is_not_lost_input():
 ])
 def test_source_restarts_latch_a_fault(event, words):
     ctrl = make()
-    ctrl.update(1.0, est(offset(0.01), 1.0), ros_now=1.0)
+    feed(ctrl, 1.0, offset(0.01))
     event(ctrl)
     out = ctrl.update(1.25, est(offset(0.01), 1.25), ros_now=1.25)
     assert out.state is ServoState.FAULT and words in out.reason
