@@ -159,7 +159,7 @@ class FaultDriver(LoopClient):
             return None
         return float(1e3 * max(np.linalg.norm(p[:3] - reference[:3]) for p in poses))
 
-    def next_truth(self, timeout=5.0):
+    def next_truth(self, timeout=20.0):
         """Wait for a fresh ground-truth frame; return its pose."""
         count = len(self.truths)
         self.spin_until(lambda: len(self.truths) > count, timeout, 'a ground-truth frame')
@@ -456,9 +456,9 @@ def soak(driver, nodes, minutes, seed=0, log=print):
                            rng.uniform(-0.04, 0.04), math.radians(rng.uniform(-15, 15))])
         driver.images.clear()
         driver.commands.clear()
-        start = driver.prepare(offset)
         fault = faults[(cycles // 3) % len(faults)] if cycles % 3 == 2 else ''
         try:
+            start = driver.prepare(offset)
             if fault == 'garbage':
                 driver.publish_garbage('noise', 0.5)
             elif fault == 'kill-estimator':
@@ -473,9 +473,11 @@ def soak(driver, nodes, minutes, seed=0, log=print):
                 driver.request_goal_capture(timeout=30.0)
             elif fault == 'clock-stop':
                 nodes.kill('mh5_sim', signal.SIGSTOP)
-                driver.spin_for(0.5)
-                nodes.processes['mh5_sim'].process.send_signal(signal.SIGCONT)
-                nodes.killed.discard('mh5_sim')
+                try:
+                    driver.spin_for(0.5)
+                finally:
+                    nodes.processes['mh5_sim'].process.send_signal(signal.SIGCONT)
+                    nodes.killed.discard('mh5_sim')
                 driver.spin_for(0.3)
                 driver.set_enabled(True)
             driver.converge(30.0)
