@@ -53,7 +53,7 @@ def bench_preset(preset, device, runs=100, warmup=10, train_iters=5, seed=0):
     batch = recipe['batch_size']
     width, height = network.input_size
     images = rng.integers(0, 256, (batch, height, width, 3), dtype=np.uint8)
-    targets, valid = torch.zeros(batch, 5), torch.ones(batch)
+    targets, valid = torch.zeros(batch, 7), torch.ones(batch)
     optimizer, scheduler = make_optimizer(network.parameters(), recipe, train_iters + 1)
     model.train()
     train_step(model, network, images, targets, valid, optimizer, scheduler)   # warm-up

@@ -16,9 +16,10 @@ Two heads (``config['head']``, chosen by the training set's label frame):
 
 - ``pose``: 4 outputs, the normalised (x, y, z, Rz) of the paper (Rz over a range < 2 pi); the
   paper's base_link formulation.  Every image counts as valid.
-- ``part``: 6 outputs, normalised x, y, z of the camera in the part's frame, (cos Rz, sin Rz)
-  so the relative heading is estimated over the whole circle, and a validity logit: whether
-  the whole part is in view.
+- ``part``: 8 outputs: the part's centre in the camera's heading frame and the standoff
+  (normalised), (cos, sin) of the heading and of twice the heading, so the relative heading is
+  estimated over the whole circle, and a validity logit: whether the whole part is in view.
+  They decode to the camera pose in the part's frame.
 
 ``preprocess`` is the one image path used by training, evaluation and the estimator.
 ``TwoStreamNet`` applies one shared ``PoseNet`` to goal and current image and ends in the
@@ -33,7 +34,8 @@ from torch import nn
 
 from cnn_ibvs_ros.normalization import wrap_angle_any
 
-HEAD_OUTPUTS = {'pose': 4, 'part': 6}
+HEAD_OUTPUTS = {'pose': 4, 'part': 8}
+VALIDITY_OUTPUT = 7   # index of the part head's validity logit
 PIXEL_MEAN = 0.5   # images are fed as (rgb / 255 - PIXEL_MEAN) / PIXEL_STD
 PIXEL_STD = 0.25
 
@@ -185,21 +187,27 @@ class TwoStreamNet(nn.Module):
         """Raw stream outputs -> ((N, 4) poses in m / rad, (N,) validity probability)."""
         if self.stream.head_kind == 'pose':
             return self.normalizer.denormalize(raw), torch.ones(raw.shape[0], device=raw.device)
-        rz = torch.atan2(raw[:, 4], raw[:, 3])
+        full = torch.atan2(raw[:, 4], raw[:, 3])
+        half = 0.5 * torch.atan2(raw[:, 6], raw[:, 5])        # the part's axis, modulo pi
+        flip = torch.abs(wrap_angle_any(half - full)) > 0.5 * torch.pi
+        rz = wrap_angle_any(half + flip * torch.pi)            # the axis, on full's side
         ab = self.normalizer.denormalize(torch.cat([raw[:, :3], torch.zeros_like(raw[:, :1])],
                                                    dim=1))[:, :3]
         c, s = torch.cos(rz), torch.sin(rz)   # camera in the part frame = -R(rz) (a, b)
         x, y = -(c * ab[:, 0] - s * ab[:, 1]), -(s * ab[:, 0] + c * ab[:, 1])
-        return torch.stack([x, y, ab[:, 2], wrap_angle_any(rz)], dim=1), torch.sigmoid(raw[:, 5])
+        return (torch.stack([x, y, ab[:, 2], rz], dim=1),
+                torch.sigmoid(raw[:, VALIDITY_OUTPUT]))
 
     def encode(self, poses):
-        """(N, 4) poses (m / rad) -> regression targets of the head (numpy or torch, float).
+        """(N, 4) poses (m / rad) -> the 7 regression targets of the head (numpy or torch).
 
         The part head regresses what the image shows directly: the part's centre (a, b) in the
-        camera's heading frame (x = image up, y = left), the standoff and (cos, sin) of the
-        heading; (a, b) = -R(-rz) (x, y) of the camera in the part frame.  Regressing (x, y)
-        itself would ask the network for a product of the part's image position and its
-        orientation; this way each output follows one thing in the image.
+        camera's heading frame (x = image up, y = left), the standoff, (cos, sin) of the
+        heading and (cos, sin) of twice the heading; (a, b) = -R(-rz) (x, y) of the camera in
+        the part frame.  Regressing (x, y) itself would ask the network for a product of the
+        part's image position and its orientation.  The double angle is the part's axis, which
+        its outline shows at once (modulo 180 deg); the single angle only has to tell the two
+        ends apart, and the decoder takes the precise angle from the axis.
         """
         if self.stream.head_kind == 'pose':
             return self.normalizer.normalize(poses)
@@ -208,7 +216,8 @@ class TwoStreamNet(nn.Module):
         c, s = lib.cos(rz), lib.sin(rz)
         ab = lib.stack([-(c * x + s * y), -(-s * x + c * y), z, lib.zeros_like(z)], -1)
         normalized = self.normalizer.normalize(ab)
-        return lib.stack([normalized[..., 0], normalized[..., 1], normalized[..., 2], c, s], -1)
+        return lib.stack([normalized[..., 0], normalized[..., 1], normalized[..., 2], c, s,
+                          lib.cos(2 * rz), lib.sin(2 * rz)], -1)
 
     def outputs(self, images):
         """(N, 3, H, W) preprocessed images -> ((N, 4) poses, (N,) validity probability)."""

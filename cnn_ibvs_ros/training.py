@@ -45,7 +45,8 @@ from cnn_ibvs_ros.dataset import Dataset, DatasetError
 from cnn_ibvs_ros.dataset_collect import synthetic_garbage
 from cnn_ibvs_ros.evaluation import (UNITS, error_stats, format_mae, predict_in_batches,
                                      validity_stats)
-from cnn_ibvs_ros.network import PRESETS, TwoStreamNet, build_network, preprocess, resize_images
+from cnn_ibvs_ros.network import (PRESETS, VALIDITY_OUTPUT, TwoStreamNet, build_network,
+                                  preprocess, resize_images)
 from cnn_ibvs_ros.normalization import PoseNormalizer
 from cnn_ibvs_ros.pose import DOF_NAMES
 
@@ -106,9 +107,9 @@ def batch_loss(model, raw, targets, valid):
     """Loss of raw network outputs: MSE (pose head) or masked pose MSE + validity BCE."""
     if model.stream.head_kind == 'pose':
         return nn.functional.mse_loss(raw, targets)
-    per_sample = ((raw[:, :5] - targets) ** 2).mean(dim=1)
+    per_sample = ((raw[:, :VALIDITY_OUTPUT] - targets) ** 2).mean(dim=1)
     pose_loss = (per_sample * valid).sum() / valid.sum().clamp(min=1.0)
-    validity = nn.functional.binary_cross_entropy_with_logits(raw[:, 5], valid)
+    validity = nn.functional.binary_cross_entropy_with_logits(raw[:, VALIDITY_OUTPUT], valid)
     return pose_loss + VALIDITY_WEIGHT * validity
 
 

@@ -193,12 +193,13 @@ def test_bench_net_prints_json_figures(capsys):
 def test_part_head_encodes_the_heading_on_the_circle_and_decodes_validity():
     ranges = {'x': (-0.07, 0.07), 'y': (-0.07, 0.07), 'z': (0.23, 0.42), 'rz': (-math.pi, math.pi)}
     stream = build_network('default', head='part').eval()
-    assert stream.head_kind == 'part' and stream.head[-1].out_features == 6
+    assert stream.head_kind == 'part' and stream.head[-1].out_features == 8
     model = TwoStreamNet(stream, PoseNormalizer(ranges))
     poses = np.array([[0.01, -0.02, 0.3, math.pi - 0.01], [0.0, 0.0, 0.25, -math.pi + 0.01]])
     targets = model.encode(poses)
-    assert targets.shape == (2, 5)
-    np.testing.assert_allclose(targets[:, 3:], np.stack([np.cos(poses[:, 3]), np.sin(poses[:, 3])], 1))
+    assert targets.shape == (2, 7)
+    np.testing.assert_allclose(targets[:, 3:5], np.stack([np.cos(poses[:, 3]), np.sin(poses[:, 3])], 1))
+    np.testing.assert_allclose(targets[:, 5:], np.stack([np.cos(2 * poses[:, 3]), np.sin(2 * poses[:, 3])], 1))
     raw = torch.cat([torch.as_tensor(targets, dtype=torch.float32),
                      torch.tensor([[4.0], [-4.0]])], dim=1)
     decoded, validity = model.decode(raw)

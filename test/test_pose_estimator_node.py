@@ -58,7 +58,7 @@ def blind_model_path(tmp_path_factory):
     torch.manual_seed(0)
     network = build_network('default', head='part')
     with torch.no_grad():
-        network.head[-1].bias[5] = -50.0
+        network.head[-1].bias[7] = -50.0
     normalizer = PoseNormalizer({'x': (-0.07, 0.07), 'y': (-0.07, 0.07), 'z': (0.23, 0.42),
                                  'rz': (-math.pi, math.pi)})
     return save_checkpoint(tmp_path_factory.mktemp('model') / 'blind.pt', network, normalizer,
@@ -72,7 +72,7 @@ def sure_model_path(tmp_path_factory):
     network = build_network('default', head='part')
     with torch.no_grad():
         network.head[-1].weight.zero_()
-        network.head[-1].bias.copy_(torch.tensor([0.1, -0.2, 0.0, 0.6, 0.8, 50.0]))
+        network.head[-1].bias.copy_(torch.tensor([0.1, -0.2, 0.0, 0.6, 0.8, -0.28, 0.96, 50.0]))
     normalizer = PoseNormalizer({'x': (-0.07, 0.07), 'y': (-0.07, 0.07), 'z': (0.23, 0.42),
                                  'rz': (-math.pi, math.pi)})
     return save_checkpoint(tmp_path_factory.mktemp('model') / 'sure.pt', network, normalizer,
