@@ -9,6 +9,11 @@ Real camera and arm (the driver publishes the image and consumes cmd_twist)::
     ros2 launch cnn_ibvs_ros servo.launch.py start_sim:=false \\
         camera_topic:=/camera/color/image_raw model_path:=/path/to/model.pt
 
+With robot_state_publisher (installed with ROS) publishing the arm's TF from the URDF instead
+of the simulator::
+
+    ros2 launch cnn_ibvs_ros servo.launch.py robot_state_publisher:=true
+
 ``ros2 launch cnn_ibvs_ros servo.launch.py --show-args`` lists the arguments.  Parameters come
 from the package's config/<node>.yaml.  The simulator runs on wall time and publishes /clock;
 use_sim_time applies to the estimator and the controller.
@@ -19,7 +24,7 @@ from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, GroupAction, SetEnvironmentVariable
 from launch.conditions import IfCondition
-from launch.substitutions import EnvironmentVariable, LaunchConfiguration
+from launch.substitutions import EnvironmentVariable, LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node, PushRosNamespace
 from launch_ros.parameter_descriptions import ParameterValue
 import yaml
@@ -69,13 +74,27 @@ def generate_launch_description():
         DeclareLaunchArgument(
             'camera_topic', default_value='camera/image_raw',
             description='image topic the pose estimator subscribes to (sensor_msgs/Image)'),
+        DeclareLaunchArgument(
+            'robot_state_publisher', default_value='false',
+            description="start robot_state_publisher on the package's URDF (it publishes the "
+                        "arm's TF from joint_states; the simulator's own arm TF is then off)"),
     ]
+    rsp = LaunchConfiguration('robot_state_publisher')
+    urdf = os.path.join(get_package_share_directory(PACKAGE), 'urdf', 'mh5_camera.urdf')
+    with open(urdf, encoding='utf-8') as stream:
+        description = stream.read()
     nodes = GroupAction([
         PushRosNamespace(LaunchConfiguration('namespace')),
         Node(
             package=PACKAGE, executable='mh5_sim', name='mh5_sim', output='screen',
-            parameters=[sim_config],
+            parameters=[sim_config, {'publish_tf': ParameterValue(
+                PythonExpression(["'", rsp, "' != 'true'"]), value_type=bool)}],
             condition=IfCondition(start_sim)),
+        Node(
+            package='robot_state_publisher', executable='robot_state_publisher',
+            name='robot_state_publisher', output='screen',
+            parameters=[{'robot_description': description, 'use_sim_time': use_sim_time}],
+            condition=IfCondition(rsp)),
         Node(
             package=PACKAGE, executable='pose_estimator', name='pose_estimator',
             output='screen',

@@ -11,7 +11,9 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCH_FILE = ROOT / 'launch' / 'servo.launch.py'
 NODES = ('mh5_sim', 'pose_estimator', 'servo_controller')
-ARGUMENTS = {'start_sim', 'use_sim_time', 'model_path', 'namespace', 'camera_topic'}
+ARGUMENTS = {'start_sim', 'use_sim_time', 'model_path', 'namespace', 'camera_topic',
+             'robot_state_publisher'}
+OPTIONAL = {'robot_state_publisher': 'robot_state_publisher'}   # executable -> its package
 
 
 def _calls(tree, name):
@@ -38,12 +40,18 @@ def test_defines_generate_launch_description(tree):
 
 def test_starts_the_three_console_scripts(tree):
     executables = {_keyword(c, 'executable').value for c in _calls(tree, 'Node')}
-    assert executables == set(NODES)
+    assert executables == set(NODES) | set(OPTIONAL)
     scripts = re.findall(r"'(\w+) = cnn_ibvs_ros\.", (ROOT / 'setup.py').read_text())
     assert set(NODES) <= set(scripts)
     for call in _calls(tree, 'Node'):
         assert _keyword(call, 'name').value == _keyword(call, 'executable').value
-        assert _keyword(call, 'package').id == 'PACKAGE'
+        executable = _keyword(call, 'executable').value
+        package = _keyword(call, 'package')
+        if executable in OPTIONAL:
+            assert package.value == OPTIONAL[executable]
+            assert _keyword(call, 'condition') is not None     # only when asked for
+        else:
+            assert package.id == 'PACKAGE'
     sim = next(c for c in _calls(tree, 'Node') if _keyword(c, 'executable').value == 'mh5_sim')
     assert _keyword(sim, 'condition') is not None          # start_sim:=false leaves it out
 
@@ -115,7 +123,7 @@ def test_generate_launch_description_where_launch_ros_is_installed(monkeypatch):
     assert context.launch_configurations['use_sim_time'] == 'true'   # follows start_sim
 
     nodes = {n.node_executable: n for n in _nodes(description)}
-    assert set(nodes) == set(NODES)
+    assert set(nodes) == set(NODES) | set(OPTIONAL)
     assert nodes['mh5_sim'].condition.evaluate(context)
     context.launch_configurations['start_sim'] = 'false'
     assert not nodes['mh5_sim'].condition.evaluate(context)
