@@ -91,9 +91,10 @@ class FaultDriver(LoopClient):
         self.estimate_times = []
         self.converged = False
         self.images, self.commands = {}, {}   # stamp key -> wall arrival (latency)
-        # depth 1: the newest pose only, so a busy driver does not measure from a stale one
+        # depth 1, best effort: the newest pose only, so a busy driver does not measure from a
+        # stale one (a reliable depth-1 reader here once stopped receiving for good in a soak)
         self.create_subscription(PoseStamped, 'ground_truth/camera_pose', self._on_truth,
-                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
         self.create_subscription(PoseWithCovarianceStamped, 'pose_estimate/current',
                                  lambda m: self.estimate_times.append(time.monotonic()), 10)
