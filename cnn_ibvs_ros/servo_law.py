@@ -306,7 +306,7 @@ class ServoController:
         self._armed = False
         self._trusted = None
         self._candidates = []
-        self._untrusted = ''
+        self._untrusted = CONFIRMING if self._enabled else ''
         self._reset_convergence()
 
     def set_goal(self, goal, frame=''):

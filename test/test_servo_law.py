@@ -117,6 +117,9 @@ def test_nothing_moves_until_two_estimates_agree():
               for k, pose in enumerate((garbage, real, offset(-0.03), real))]
     assert states == [ServoState.IDLE] * 3 + [ServoState.SERVOING]
     assert ctrl.trusted_pose == pytest.approx(real)
+    ctrl.set_enabled(True)                       # again after every enable
+    assert ctrl.update(0.2).state is ServoState.IDLE
+    assert ctrl.update(0.23, est(real, 0.23)).state is ServoState.IDLE
 
 
 def test_stale_before_any_motion_is_not_latched():
