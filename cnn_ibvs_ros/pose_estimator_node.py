@@ -20,10 +20,13 @@ import re
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
+import rclpy.clock
+
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 
@@ -32,13 +35,16 @@ from cnn_ibvs_ros.checkpoint import CheckpointError, load_estimator
 from cnn_ibvs_ros.classical import ClassicalEstimator
 from cnn_ibvs_ros.estimate import CAMERA_FRAME, PART_FRAME
 from cnn_ibvs_ros.tf_frames import estimated_part_transform
-from cnn_ibvs_ros.image_conversion import ImageConversionError, image_msg_to_rgb, load_image_file
+from cnn_ibvs_ros.frame_gaps import FrameGapDetector
+from cnn_ibvs_ros.image_conversion import (ImageConversionError, WarningThrottle, image_msg_to_rgb,
+                                           load_image_file)
 from cnn_ibvs_ros.msg_conversions import estimate_to_pose_cov_stamped, pose4_to_pose_stamped
 
 DEVICE_PATTERN = re.compile(r'auto|cpu|cuda(:\d+)?')
 DEVICE_CHOICES = 'auto, cpu, cuda, cuda:N'
 METHODS = ('cnn', 'orb')
-GOAL_WAIT_S = 30.0          # how long ~/capture_goal waits for the goal's estimate
+GOAL_WAIT_S = 30.0
+DIAGNOSTICS_PERIOD = 1.0    # s of wall time, as diagnostic_updater          # how long ~/capture_goal waits for the goal's estimate
 WARN_THROTTLE_S = 5.0
 
 IMAGE_QOS = QoSProfile(
@@ -85,6 +91,10 @@ class PoseEstimatorNode(Node):
         self._goal_pose = None       # cached goal estimate, None = no goal
         self._goal_generation = 0    # bumped by every goal change, so stale jobs don't publish
         self._staged_goal = None     # (path, image) validated by the parameter callback
+        self._throttle = WarningThrottle(WARN_THROTTLE_S)   # one per kind of problem
+        self._gaps = FrameGapDetector()
+        self._last_estimate = None   # the latest Estimate, for diagnostics
+        self._reported_missing = 0
         # The one thread that runs torch: it loads the model, then serves frames and goals.
         self._worker = ThreadPoolExecutor(
             max_workers=1, thread_name_prefix='pose_estimator_worker',
@@ -109,6 +119,9 @@ class PoseEstimatorNode(Node):
         self._goal_pub = self.create_publisher(PoseStamped, 'pose_estimate/goal', LATCHED_QOS)
         self._publish_no_goal()   # a (re)started estimator has no goal: say so, latched
         self._tf_pub = self._make_tf_publisher()
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics,
+                          clock=rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME))
         self._image_sub = self.create_subscription(
             Image, 'camera/image_raw', self._on_image, IMAGE_QOS)
         self.create_subscription(Image, 'goal_image', self._on_goal_image, 1)
@@ -210,26 +223,32 @@ class PoseEstimatorNode(Node):
         """Worker: decode the newest frame, estimate its pose, publish it."""
         with self._lock:
             msg, self._pending = self._pending, None
+            missing = self._gaps.update(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+        if missing and self._throttle.ready('gap'):
+            self.get_logger().warn(f'{missing} camera frame(s) missing before the one stamped '
+                                   f'{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} '
+                                   f'({self._gaps.missing} so far; see docs/safety.md on the '
+                                   f'DDS profile)')
         try:
             image = image_msg_to_rgb(msg)
         except ImageConversionError as exc:
             bad = self._count('bad')
-            self.get_logger().warn(f'skipping camera frame: {exc} ({bad} bad frames so far)',
-                                   throttle_duration_sec=WARN_THROTTLE_S)
+            if self._throttle.ready(exc.kind):
+                self.get_logger().warn(f'skipping camera frame: {exc} ({bad} bad frames so far)')
             return
         try:
             estimate = self._estimator.estimate(image)
         except Exception as exc:  # keep the worker alive whatever torch throws
-            self.get_logger().error(f'inference failed: {exc!r}',
-                                    throttle_duration_sec=WARN_THROTTLE_S)
+            if self._throttle.ready('inference'):
+                self.get_logger().error(f'inference failed: {exc!r}')
             return
+        self._last_estimate = estimate
         self._current_pub.publish(estimate_to_pose_cov_stamped(estimate, msg.header.stamp))
         if self._tf_pub is not None and estimate.valid and estimate.frame == PART_FRAME:
             self._publish_part_tf(estimate.pose, msg.header)
         self._count('processed' if estimate.valid else 'invalid')
-        if not estimate.valid:
-            self.get_logger().warn(f'invalid estimate: {estimate.reason}',
-                                   throttle_duration_sec=WARN_THROTTLE_S)
+        if not estimate.valid and self._throttle.ready('invalid'):
+            self.get_logger().warn(f'invalid estimate: {estimate.reason}')
 
     # ---------------------------------------------------------------- goal
 
@@ -313,6 +332,32 @@ class PoseEstimatorNode(Node):
         response.message = 'goal cleared' if had_goal else 'there was no goal'
         self.get_logger().info(response.message)
         return response
+
+    def _publish_diagnostics(self):
+        """`<full name>: estimator` at 1 Hz of wall time: counts, gaps, the latest validity."""
+        with self._lock:
+            counts, missing, estimate = dict(self._counts), self._gaps.missing, self._last_estimate
+        level, message = DiagnosticStatus.OK, 'estimating'
+        if estimate is None:
+            level, message = DiagnosticStatus.WARN, 'no camera frame estimated yet'
+        elif not estimate.valid:
+            level, message = DiagnosticStatus.WARN, f'invalid: {estimate.reason}'
+        if missing > self._reported_missing:
+            level = max(level, DiagnosticStatus.WARN)
+            message += f'; {missing - self._reported_missing} frame(s) missing in the last period'
+        self._reported_missing = missing
+        values = [KeyValue(key='method', value=self.get_parameter('method').value),
+                  KeyValue(key='frame', value=self._frame_id),
+                  KeyValue(key='goal', value=str(self._goal_pose is not None)),
+                  KeyValue(key='confidence',
+                           value='' if estimate is None else f'{estimate.confidence:.3f}'),
+                  KeyValue(key='missing frames', value=str(missing))]
+        values += [KeyValue(key=f'{key} frames', value=str(n)) for key, n in counts.items()]
+        status = DiagnosticStatus(level=level, name=f'{self.get_fully_qualified_name()}: estimator',
+                                  message=message, hardware_id='camera', values=values)
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(array)
 
     def _make_tf_publisher(self):
         """/tf publisher for the estimated part, or None (part_frame '' or no tf2_msgs)."""

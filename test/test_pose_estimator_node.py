@@ -398,3 +398,23 @@ def test_valid_part_estimates_are_sent_on_tf_from_the_camera_frame(make_harness,
     t, r = tf.transform.translation, tf.transform.rotation
     np.testing.assert_allclose([t.x, t.y, t.z], expected.translation, atol=1e-9)
     np.testing.assert_allclose([r.x, r.y, r.z, r.w], expected.rotation, atol=1e-9)
+
+
+def test_diagnostics_report_missing_frames_and_the_latest_validity(make_harness, blind_model_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+    h = make_harness(model=blind_model_path)
+    statuses = []
+    h.tester.create_subscription(
+        DiagnosticArray, '/diagnostics',
+        lambda m: statuses.extend(s for s in m.status if s.name.endswith(': estimator')), 10)
+    for sec in (1, 2, 3, 4, 5, 9):                     # 6, 7 and 8 never arrive
+        h.estimate_for(rgb_to_image_msg(CURRENT, stamp(sec)))
+
+    def reported():
+        return statuses and dict((v.key, v.value) for v in statuses[-1].values)['missing frames'] == '3'
+    assert h.spin_until(reported, timeout=5.0)
+    status = statuses[-1]
+    assert status.name == '/pose_estimator: estimator' and status.level != b'\x00'
+    assert 'invalid' in status.message
+    values = dict((v.key, v.value) for v in status.values)
+    assert int(values['invalid frames']) >= 6 and values['method'] == 'cnn'
