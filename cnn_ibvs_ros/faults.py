@@ -85,14 +85,15 @@ class FaultDriver(LoopClient):
 
     def __init__(self, check=None, **kwargs):
         super().__init__('cnn_ibvs_faults', check, **kwargs)
-        self.truths = []                 # (wall, sim stamp, pose4)
+        self.truths = []                 # (wall, sim stamp, pose4), the last 2000
+        self.truth_count = 0             # every one received
         self.states = []                 # (wall, state, message)
         self.diag_times = []
         self.estimate_times = []
         self.converged = False
         self.images, self.commands = {}, {}   # stamp key -> wall arrival (latency)
         # depth 1, best effort: the newest pose only, so a busy driver does not measure from a
-        # stale one (a reliable depth-1 reader here once stopped receiving for good in a soak)
+        # stale one
         self.create_subscription(PoseStamped, 'ground_truth/camera_pose', self._on_truth,
                                  QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
@@ -121,6 +122,7 @@ class FaultDriver(LoopClient):
     def _on_truth(self, msg):
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         self.truths.append((time.monotonic(), stamp, pose_stamped_to_pose4(msg)))
+        self.truth_count += 1
         del self.truths[:-2000]
 
     def _on_diag(self, msg):
@@ -162,8 +164,8 @@ class FaultDriver(LoopClient):
 
     def next_truth(self, timeout=20.0):
         """Wait for a fresh ground-truth frame; return its pose."""
-        count = len(self.truths)
-        self.spin_until(lambda: len(self.truths) > count, timeout, 'a ground-truth frame')
+        count = self.truth_count
+        self.spin_until(lambda: self.truth_count > count, timeout, 'a ground-truth frame')
         return self.truths[-1][2]
 
     def teleport(self, pose, timeout=10.0):
@@ -339,9 +341,9 @@ def scenario_restart_sim(driver, nodes):
     nodes.kill('mh5_sim')
     t_start = time.monotonic()
     nodes.restart('mh5_sim')
-    truths = len(driver.truths)
-    driver.spin_until(lambda: len(driver.truths) > truths, 60.0, 'the new simulator')
-    first = driver.truths[truths]
+    truths = driver.truth_count
+    driver.spin_until(lambda: driver.truth_count > truths, 60.0, 'the new simulator')
+    first = driver.truths[-1]
     estimates = len(driver.estimate_times)
     driver.spin_until(lambda: any(t > first[0] for t in driver.estimate_times[estimates:]), 30.0,
                       'estimates from the new simulator')
