@@ -17,7 +17,7 @@ variant: train         # randomisation set: train or eval (disjoint platform sur
 max_distractors: 5     # with randomize: 0..this distractor objects on the platform
 sensor_effects: true   # with randomize: exposure, gamma, blur and noise per image
 noise_std: 3.0         # sensor noise std scale (grey levels 0..255) with randomize
-sim:                   # cnn_ibvs_ros.sim.SimConfig fields used for rendering
+sim:                   # cnn_ibvs_ros.simulation.sim.SimConfig fields used for rendering
   width: 480
   height: 360
   fovy_deg: 45.0

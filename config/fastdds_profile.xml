@@ -7,7 +7,7 @@
   anything larger falls back to fragmented best-effort UDP and most frames never arrive.  This
   profile gives shared memory a 64 MB segment and keeps UDPv4 for other hosts.
 
-  Used through FASTRTPS_DEFAULT_PROFILES_FILE (the Makefile, cnn_ibvs_ros.processes and
+  Used through FASTRTPS_DEFAULT_PROFILES_FILE (the Makefile, cnn_ibvs_ros.tools.processes and
   launch/servo.launch.py set it); set it in the environment of your own camera driver too.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">

@@ -4,7 +4,7 @@
 # frame_id is the model's reference frame: 'part' (part-relative models) or 'base_link'.
 /**/pose_estimator:  # any namespace
   ros__parameters:
-    model_path: ''          # checkpoint (.pt); '' = the shipped model cnn_ibvs_ros/models/default.pt
+    model_path: ''          # checkpoint (.pt); '' = the shipped model cnn_ibvs_ros/learning/models/default.pt
     device: auto            # auto | cpu | cuda | cuda:N  (auto = cuda when available)
     torch_threads: 1        # CPU threads for torch on the worker (0 = torch's default: all cores).
                             # 1 is as fast for this small network and leaves the other cores to the

@@ -1,4 +1,4 @@
-# Parameters of the servo_controller node (cnn_ibvs_ros.servo_controller_node).
+# Parameters of the servo_controller node (cnn_ibvs_ros.nodes.servo_controller_node).
 # Vectors are ordered [x, y, z, rz]; lengths in m, angles in rad, write floats (10.0, not 10).
 # Every value is bounded (see docs/safety.md); a value out of bounds is refused with the reason.
 /**/servo_controller:  # any namespace

@@ -21,10 +21,10 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from std_msgs.msg import Bool
 
-from cnn_ibvs_ros import cli
-from cnn_ibvs_ros.bag_plot import (BagContentError, ServoSeries, _series_from_rows,
+from cnn_ibvs_ros.tools import cli
+from cnn_ibvs_ros.tools.bag_plot import (BagContentError, ServoSeries, _series_from_rows,
                                    default_plot_path, plot_servo_run, read_servo_bag)
-from cnn_ibvs_ros.bag_record import BagExistsError, BagRecorder, adapted_qos
+from cnn_ibvs_ros.tools.bag_record import BagExistsError, BagRecorder, adapted_qos
 
 NS = 'robot1'
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -143,7 +143,7 @@ def test_record_cli_ctrl_c_writes_everything_and_closes_the_bag(ros, tmp_path):
     bag = tmp_path / 'cli_bag'
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros.domain_id))
     proc = subprocess.Popen(
-        [sys.executable, '-m', 'cnn_ibvs_ros.cli', 'record', '-o', str(bag), '-n', NS,
+        [sys.executable, '-m', 'cnn_ibvs_ros.tools.cli', 'record', '-o', str(bag), '-n', NS,
          'servo/error'], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         assert ros.spin_until(lambda: pub.get_subscription_count() > 0, timeout=15.0)

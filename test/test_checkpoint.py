@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 import torch
 
-from cnn_ibvs_ros import checkpoint
-from cnn_ibvs_ros.checkpoint import (DEFAULT_MODEL_PATH, CheckpointError, PoseEstimator,
+from cnn_ibvs_ros.learning import checkpoint
+from cnn_ibvs_ros.learning.checkpoint import (DEFAULT_MODEL_PATH, CheckpointError, PoseEstimator,
                                      load_checkpoint, load_estimator, resolve_device,
                                      save_checkpoint)
-from cnn_ibvs_ros.network import PRESETS, TwoStreamNet, build_network, preprocess
-from cnn_ibvs_ros.normalization import PoseNormalizer
+from cnn_ibvs_ros.learning.network import PRESETS, TwoStreamNet, build_network, preprocess
+from cnn_ibvs_ros.learning.normalization import PoseNormalizer
 
 torch.set_num_threads(1)
 
@@ -106,7 +106,7 @@ def test_not_a_checkpoint(tmp_path):
         load_checkpoint(text)
     foreign = tmp_path / 'foreign.pt'
     torch.save({'weights': torch.zeros(3)}, foreign)
-    with pytest.raises(CheckpointError, match='foreign.pt: not a cnn_ibvs_ros.checkpoint'):
+    with pytest.raises(CheckpointError, match='foreign.pt: not a cnn_ibvs_ros.learning.checkpoint'):
         load_checkpoint(foreign)
     with pytest.raises(CheckpointError, match='not a file'):
         load_checkpoint(tmp_path)

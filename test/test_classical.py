@@ -9,10 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from cnn_ibvs_ros.classical import (ClassicalEstimator, default_intrinsics, fit_similarity,
+from cnn_ibvs_ros.learning.classical import (ClassicalEstimator, default_intrinsics, fit_similarity,
                                     scale_intrinsics)
-from cnn_ibvs_ros.estimate import GOAL_CAMERA_FRAME, reference_to_optical
-from cnn_ibvs_ros.sim import PLATFORM_TOP_Z, MH5Sim, SimConfig
+from cnn_ibvs_ros.core.estimate import GOAL_CAMERA_FRAME, reference_to_optical
+from cnn_ibvs_ros.simulation.sim import PLATFORM_TOP_Z, MH5Sim, SimConfig
 
 # Goal: over the part, 0.31 m above the platform top, turned by 8 deg (so the goal heading
 # frame differs from base_link and a wrong rotation of the xy difference would show).

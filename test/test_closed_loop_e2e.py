@@ -12,12 +12,12 @@ import sys
 
 import pytest
 
-from cnn_ibvs_ros.checkpoint import DEFAULT_MODEL_PATH
+from cnn_ibvs_ros.learning.checkpoint import DEFAULT_MODEL_PATH
 
 
 @pytest.mark.skipif(not DEFAULT_MODEL_PATH.is_file(), reason='no shipped model')
 def test_demo_converges_from_a_small_offset(tmp_path):
-    cmd = [sys.executable, '-m', 'cnn_ibvs_ros.cli', 'demo', '--trials', '1', '--seed', '3',
+    cmd = [sys.executable, '-m', 'cnn_ibvs_ros.tools.cli', 'demo', '--trials', '1', '--seed', '3',
            '--offset-xy', '0.01', '--offset-z', '0.015', '--offset-rz-deg', '5',
            '--timeout', '30', '--json', '--out', str(tmp_path), '--bag']
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=240,

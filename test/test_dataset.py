@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from cnn_ibvs_ros import dataset as ds
-from cnn_ibvs_ros import dataset_collect
-from cnn_ibvs_ros.dataset_collect import CollectSpec, collect, load_spec
-from cnn_ibvs_ros.network import resize_images
+from cnn_ibvs_ros.learning import dataset as ds
+from cnn_ibvs_ros.learning import dataset_collect
+from cnn_ibvs_ros.learning.dataset_collect import CollectSpec, collect, load_spec
+from cnn_ibvs_ros.learning.network import resize_images
 
 SMALL_SIM = {'width': 64, 'height': 48}
 
@@ -57,7 +57,7 @@ def test_written_dataset_reads_back_with_documented_layout(small):
 
 def test_labels_are_the_poses_the_images_were_rendered_at(small):
     data = ds.Dataset(small)
-    from cnn_ibvs_ros.sim import MH5Sim, SimConfig
+    from cnn_ibvs_ros.simulation.sim import MH5Sim, SimConfig
     sim = MH5Sim(SimConfig(**SMALL_SIM))
     try:
         sim.place(data.poses[2])
@@ -154,7 +154,7 @@ def test_broken_datasets_raise_dataset_error(small, tmp_path):
     with pytest.raises(ds.DatasetError, match='line'):
         ds.Dataset(broken)
     (broken / 'metadata.json').write_text('{"format": "something else"}')
-    with pytest.raises(ds.DatasetError, match='not a cnn_ibvs_ros.dataset'):
+    with pytest.raises(ds.DatasetError, match='not a cnn_ibvs_ros.learning.dataset'):
         ds.Dataset(broken)
     with pytest.raises(ds.DatasetError, match='no such dataset'):
         ds.Dataset(tmp_path / 'absent')
@@ -195,7 +195,7 @@ def test_bad_settings_are_refused(tmp_path):
 
 
 def test_collect_cli_reports_errors_without_a_traceback(tmp_path, capsys):
-    from cnn_ibvs_ros import cli
+    from cnn_ibvs_ros.tools import cli
     assert cli.main(['collect', '--out', str(tmp_path / 'x'), '--samples', '0']) == 1
     assert 'samples must be a positive integer' in capsys.readouterr().err
 
@@ -222,7 +222,7 @@ def test_part_frame_labels_are_relative_to_the_part_and_flag_negatives(part_set)
 
 
 def test_part_frame_label_matches_the_rendered_scene():
-    from cnn_ibvs_ros.sim import MH5Sim, SimConfig
+    from cnn_ibvs_ros.simulation.sim import MH5Sim, SimConfig
     part = CollectSpec(samples=3, seed=5, sim=SMALL_SIM, negatives=0.0)
     sim = MH5Sim(SimConfig(**SMALL_SIM))
     try:
@@ -231,7 +231,7 @@ def test_part_frame_label_matches_the_rendered_scene():
         assert valid and sim.part_visibility() == 1.0
         np.testing.assert_allclose(label, sim.part_relative_camera_pose())
         # the same label from the base poses of camera and part
-        from cnn_ibvs_ros.sim import part_relative_pose
+        from cnn_ibvs_ros.simulation.sim import part_relative_pose
         np.testing.assert_allclose(
             part_relative_pose(sim.camera_pose(), sim.part_pose(), sim.block_top_z), label)
         assert sim.part_pose()[:2] != sim.block_xy_yaw[:2]      # the part was moved

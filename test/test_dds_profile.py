@@ -5,7 +5,7 @@ import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from cnn_ibvs_ros.processes import PROFILE_FILE, PROFILE_VARIABLE, config_dir, dds_environment
+from cnn_ibvs_ros.tools.processes import PROFILE_FILE, PROFILE_VARIABLE, config_dir, dds_environment
 
 ROOT = Path(__file__).resolve().parents[1]
 NS = {'f': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
@@ -37,7 +37,7 @@ def test_the_makefile_the_launch_file_and_the_process_starter_use_it():
 
 def test_a_1280x720_stream_at_30_hz_arrives_with_the_profile():
     """>= 95 % of 60 frames reach a subscriber with the estimator's image QoS in another process."""
-    cmd = [sys.executable, '-m', 'cnn_ibvs_ros.cli', 'stream-check', '--sizes', '1280x720',
+    cmd = [sys.executable, '-m', 'cnn_ibvs_ros.tools.cli', 'stream-check', '--sizes', '1280x720',
            '--frames', '60', '--rate', '30']
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=120,
                             env=dds_environment())

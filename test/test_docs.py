@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from cnn_ibvs_ros import cli
+from cnn_ibvs_ros.tools import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / 'README.md'] + sorted((ROOT / 'docs').glob('*.md'))
@@ -56,7 +56,7 @@ def test_every_documented_command_and_flag_exists():
 
 def _declared_parameters():
     """node name -> set of the parameters the node declares (from the code's tables)."""
-    from cnn_ibvs_ros import pose_estimator_node, servo_controller_node, sim_node, sim_tf
+    from cnn_ibvs_ros.nodes import pose_estimator_node, servo_controller_node, sim_node, sim_tf
     sim = set(sim_node.SIM_PARAMETERS) | set(sim_node.RUN_PARAMETERS) | \
         set(sim_node.SCENE_PARAMETERS) | set(sim_tf.PARAMETERS)
     source = Path(pose_estimator_node.__file__).read_text()

@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from cnn_ibvs_ros.checkpoint import DEFAULT_MODEL_PATH
-from cnn_ibvs_ros.processes import dds_environment
+from cnn_ibvs_ros.learning.checkpoint import DEFAULT_MODEL_PATH
+from cnn_ibvs_ros.tools.processes import dds_environment
 
 SCENARIOS = ('garbage', 'bad-commands', 'kill-estimator', 'kill-controller', 'restart-sim',
              'clock-stop')
@@ -19,7 +19,7 @@ SCENARIOS = ('garbage', 'bad-commands', 'kill-estimator', 'kill-controller', 're
 def report():
     if not DEFAULT_MODEL_PATH.is_file():
         pytest.skip('no shipped model')
-    cmd = [sys.executable, '-m', 'cnn_ibvs_ros.cli', 'faults', '--json', '--scenarios', *SCENARIOS]
+    cmd = [sys.executable, '-m', 'cnn_ibvs_ros.tools.cli', 'faults', '--json', '--scenarios', *SCENARIOS]
     env = dds_environment(dict(os.environ, MUJOCO_GL=os.environ.get('MUJOCO_GL', 'egl')))
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
@@ -60,9 +60,9 @@ def test_a_stopped_clock_is_a_fault_and_diagnostics_keep_coming(report):
 def test_controller_parameters_follow_the_checkpoint():
     if not DEFAULT_MODEL_PATH.is_file():
         pytest.skip('no shipped model')
-    from cnn_ibvs_ros.checkpoint import load_estimator
-    from cnn_ibvs_ros.faults import controller_parameters
-    from cnn_ibvs_ros.servo_law import ServoConfig
+    from cnn_ibvs_ros.learning.checkpoint import load_estimator
+    from cnn_ibvs_ros.tools.faults import controller_parameters
+    from cnn_ibvs_ros.control.servo_law import ServoConfig
 
     params = controller_parameters()
     estimator = load_estimator(None, 'cpu')

@@ -1,5 +1,5 @@
 """Frame gaps are found from the stamps alone, whatever the rate."""
-from cnn_ibvs_ros.frame_gaps import FrameGapDetector
+from cnn_ibvs_ros.core.frame_gaps import FrameGapDetector
 
 
 def test_a_steady_stream_has_no_gaps_and_the_period_is_learnt():

@@ -7,7 +7,8 @@ import textwrap
 
 import pytest
 
-from cnn_ibvs_ros import gl_preload, sim as sim_module
+from cnn_ibvs_ros.core import gl_preload
+from cnn_ibvs_ros.simulation import sim as sim_module
 
 
 def test_sim_imports_triton_before_it_makes_its_renderer(tmp_path, monkeypatch):
@@ -50,7 +51,7 @@ def test_without_triton_nothing_is_imported(monkeypatch):
 def test_render_then_torch_dynamo_does_not_crash():
     """The issue's crash: render through EGL, then let torch import triton (via dynamo)."""
     code = textwrap.dedent('''
-        from cnn_ibvs_ros.sim import MH5Sim, SimConfig
+        from cnn_ibvs_ros.simulation.sim import MH5Sim, SimConfig
         sim = MH5Sim(SimConfig(width=64, height=48))
         assert sim.render().shape == (48, 64, 3)
         import triton

@@ -9,9 +9,9 @@ import pytest
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from builtin_interfaces.msg import Time
 
-from cnn_ibvs_ros.image_conversion import (
+from cnn_ibvs_ros.nodes.image_conversion import (
     ImageConversionError, WarningThrottle, image_msg_to_rgb, load_image_file, rgb_to_image_msg)
-from cnn_ibvs_ros.msg_conversions import (
+from cnn_ibvs_ros.nodes.msg_conversions import (
     pose4_to_pose_stamped, pose_stamped_to_pose4, twist4_to_twist_stamped,
     twist_stamped_to_twist4)
 

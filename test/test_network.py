@@ -7,11 +7,11 @@ import pytest
 import torch
 from torch import nn
 
-from cnn_ibvs_ros import cli
-from cnn_ibvs_ros.network import (PRESETS, PoseNet, TwoStreamNet, build_network, preprocess,
+from cnn_ibvs_ros.tools import cli
+from cnn_ibvs_ros.learning.network import (PRESETS, PoseNet, TwoStreamNet, build_network, preprocess,
                                   resize_images)
-from cnn_ibvs_ros.normalization import PoseNormalizer, wrap_angle_any
-from cnn_ibvs_ros.pose import pose_error, wrap_angle
+from cnn_ibvs_ros.learning.normalization import PoseNormalizer, wrap_angle_any
+from cnn_ibvs_ros.core.pose import pose_error, wrap_angle
 
 torch.set_num_threads(1)
 

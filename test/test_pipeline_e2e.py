@@ -9,9 +9,9 @@ import sys
 import numpy as np
 import torch
 
-from cnn_ibvs_ros import cli
-from cnn_ibvs_ros.checkpoint import load_estimator
-from cnn_ibvs_ros.dataset import Dataset
+from cnn_ibvs_ros.tools import cli
+from cnn_ibvs_ros.learning.checkpoint import load_estimator
+from cnn_ibvs_ros.learning.dataset import Dataset
 
 torch.set_num_threads(1)
 
@@ -76,7 +76,7 @@ def test_training_under_torchrun_with_two_cpu_processes(tmp_path):
     assert cli.main(['collect', '--out', str(data_dir), '--samples', '16', '--seed', '2',
                      '--width', '96', '--height', '72', '--workers', '1']) == 0
     cmd = [sys.executable, '-m', 'torch.distributed.run', '--nproc_per_node', '2',
-           '--master_port', str(29500 + os.getpid() % 1000), '-m', 'cnn_ibvs_ros.cli', 'train',
+           '--master_port', str(29500 + os.getpid() % 1000), '-m', 'cnn_ibvs_ros.tools.cli', 'train',
            '--dataset', str(data_dir), '--out', str(model), '--epochs', '2', '--batch-size', '4',
            '--val', '4', '--threads', '1', '--device', 'cpu', '--no-plot']
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=300,

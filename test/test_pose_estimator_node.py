@@ -18,12 +18,12 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 
-from cnn_ibvs_ros.checkpoint import load_estimator, save_checkpoint
-from cnn_ibvs_ros.image_conversion import rgb_to_image_msg
-from cnn_ibvs_ros.msg_conversions import pose_cov_stamped_to_estimate, pose_stamped_to_pose4
-from cnn_ibvs_ros.network import build_network
-from cnn_ibvs_ros.normalization import PoseNormalizer
-from cnn_ibvs_ros.pose_estimator_node import LATCHED_QOS, PoseEstimatorNode
+from cnn_ibvs_ros.learning.checkpoint import load_estimator, save_checkpoint
+from cnn_ibvs_ros.nodes.image_conversion import rgb_to_image_msg
+from cnn_ibvs_ros.nodes.msg_conversions import pose_cov_stamped_to_estimate, pose_stamped_to_pose4
+from cnn_ibvs_ros.learning.network import build_network
+from cnn_ibvs_ros.learning.normalization import PoseNormalizer
+from cnn_ibvs_ros.nodes.pose_estimator_node import LATCHED_QOS, PoseEstimatorNode
 
 TIMEOUT_S = 10.0
 
@@ -383,7 +383,7 @@ def test_destroy_node_joins_the_worker(make_harness):
 
 def test_valid_part_estimates_are_sent_on_tf_from_the_camera_frame(make_harness, sure_model_path):
     tf2_msgs = pytest.importorskip('tf2_msgs.msg')
-    from cnn_ibvs_ros.tf_frames import estimated_part_transform
+    from cnn_ibvs_ros.simulation.tf_frames import estimated_part_transform
     h = make_harness(model=sure_model_path)
     frames = []
     h.tester.create_subscription(tf2_msgs.TFMessage, '/tf', frames.append, 10)

@@ -13,10 +13,10 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 
-from cnn_ibvs_ros.estimate import Estimate, reference_to_optical
-from cnn_ibvs_ros.msg_conversions import (estimate_to_pose_cov_stamped, pose4_to_pose_stamped,
+from cnn_ibvs_ros.core.estimate import Estimate, reference_to_optical
+from cnn_ibvs_ros.nodes.msg_conversions import (estimate_to_pose_cov_stamped, pose4_to_pose_stamped,
                                           twist_stamped_to_twist4)
-from cnn_ibvs_ros.servo_controller_node import LATCHED_QOS, ServoControllerNode
+from cnn_ibvs_ros.nodes.servo_controller_node import LATCHED_QOS, ServoControllerNode
 
 GOAL = (0.0, 0.0, 0.30, 0.0)      # in the part frame
 FRAME = 'part'
@@ -372,7 +372,7 @@ def test_the_config_file_holds_the_node_defaults():
 
     import yaml
 
-    from cnn_ibvs_ros.servo_controller_node import _check_parameters, _parameter_table
+    from cnn_ibvs_ros.nodes.servo_controller_node import _check_parameters, _parameter_table
 
     path = Path(__file__).resolve().parents[1] / 'config' / 'servo_controller.yaml'
     document = yaml.safe_load(path.read_text())['/**/servo_controller']['ros__parameters']

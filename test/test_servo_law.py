@@ -1,11 +1,11 @@
-"""Unit tests of the ROS-free servo law (cnn_ibvs_ros.servo_law)."""
+"""Unit tests of the ROS-free servo law (cnn_ibvs_ros.control.servo_law)."""
 import math
 
 import numpy as np
 import pytest
 
-from cnn_ibvs_ros.estimate import reference_to_optical
-from cnn_ibvs_ros.servo_law import (Sample, ServoConfig, ServoController, ServoState,
+from cnn_ibvs_ros.core.estimate import reference_to_optical
+from cnn_ibvs_ros.control.servo_law import (Sample, ServoConfig, ServoController, ServoState,
                                     format_error, in_command_frame, proportional_velocity)
 
 GOAL = (0.40, 0.00, 0.35, 0.0)

@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from cnn_ibvs_ros.kinematics import CameraKinematics, tilt_of
-from cnn_ibvs_ros.sim import MH5Sim, SimConfig
+from cnn_ibvs_ros.simulation.kinematics import CameraKinematics, tilt_of
+from cnn_ibvs_ros.simulation.sim import MH5Sim, SimConfig
 
 
 @pytest.fixture(scope='module')
@@ -162,7 +162,7 @@ def test_config_rejects_unknown_keys():
 
 
 def test_the_part_moves_at_run_time_and_poses_are_measured_relative_to_it(sim):
-    from cnn_ibvs_ros.sim import part_relative_pose, pose_from_part_relative
+    from cnn_ibvs_ros.simulation.sim import part_relative_pose, pose_from_part_relative
     sim.reset_scene()
     plain = sim.render().copy()
     assert sim.part_pose() == sim.block_xy_yaw and sim.part_visibility() == 1.0
@@ -213,7 +213,7 @@ def test_scene_randomisation_is_seeded_and_reports_what_it_drew(sim):
 
 
 def test_camera_noise_reaches_every_channel():
-    from cnn_ibvs_ros.sim import add_camera_noise
+    from cnn_ibvs_ros.simulation.sim import add_camera_noise
     image = np.full((60, 80, 3), 128, np.uint8)
     noisy = add_camera_noise(image, np.random.default_rng(0), 8.0).astype(float)
     assert noisy.reshape(-1, 3).std(axis=0) == pytest.approx([8.0] * 3, rel=0.1)

@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from cnn_ibvs_ros.estimate import reference_to_optical
-from cnn_ibvs_ros.sim import MH5Sim, SimConfig
+from cnn_ibvs_ros.core.estimate import reference_to_optical
+from cnn_ibvs_ros.simulation.sim import MH5Sim, SimConfig
 
 START = np.array([0.41, 0.02, 0.36, 0.6])
 

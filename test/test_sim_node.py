@@ -11,8 +11,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_srvs.srv import Trigger
 
-from cnn_ibvs_ros.msg_conversions import pose4_to_pose_stamped, pose_stamped_to_pose4
-from cnn_ibvs_ros.sim_node import MH5SimNode
+from cnn_ibvs_ros.nodes.msg_conversions import pose4_to_pose_stamped, pose_stamped_to_pose4
+from cnn_ibvs_ros.nodes.sim_node import MH5SimNode
 
 
 @pytest.fixture

@@ -12,9 +12,9 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from cnn_ibvs_ros.kinematics import JOINT_NAMES, pose4_from_site
-from cnn_ibvs_ros.tf_frames import PART_TRUTH_FRAME, RobotTransforms, part_transform
-from cnn_ibvs_ros.urdf_kinematics import UrdfModel, homogeneous, quaternion_to_matrix
+from cnn_ibvs_ros.simulation.kinematics import JOINT_NAMES, pose4_from_site
+from cnn_ibvs_ros.simulation.tf_frames import PART_TRUTH_FRAME, RobotTransforms, part_transform
+from cnn_ibvs_ros.simulation.urdf_kinematics import UrdfModel, homogeneous, quaternion_to_matrix
 
 tf2_msgs = pytest.importorskip('tf2_msgs.msg', reason='tf2_msgs not built: tools/build_ros_msgs.py')
 # robot_state_publisher's type hash of tf2_msgs/msg/TFMessage on Jazzy: the one we build must
@@ -88,7 +88,7 @@ def test_built_tfmessage_has_the_jazzy_type_hash():
 
 # -- the node in-process ---------------------------------------------------------------------
 def _sim_node(ros_context, **params):
-    from cnn_ibvs_ros.sim_node import MH5SimNode
+    from cnn_ibvs_ros.nodes.sim_node import MH5SimNode
     overrides = [Parameter('width', value=64), Parameter('height', value=48),
                  Parameter('camera_rate', value=50.0)]
     overrides += [Parameter(k, value=v) for k, v in params.items()]
@@ -97,7 +97,7 @@ def _sim_node(ros_context, **params):
 
 def _probe(ros_context, executor):
     from std_msgs.msg import String
-    from cnn_ibvs_ros.sim_tf import LATCHED, TF_QOS
+    from cnn_ibvs_ros.nodes.sim_tf import LATCHED, TF_QOS
     probe = Node('tf_probe', context=ros_context)
     executor.add_node(probe)
     got = {'tf': [], 'static': [], 'description': []}
@@ -156,8 +156,8 @@ def test_without_tf2_msgs_the_node_warns_and_runs(ros_context, executor, spin, m
 # -- end to end: another process publishes, this one listens ---------------------------------
 def test_tf_from_the_sim_process_composes_to_the_ground_truth_camera_pose(ros_context, executor, spin):
     from geometry_msgs.msg import PoseStamped
-    from cnn_ibvs_ros.msg_conversions import pose_stamped_to_pose4
-    from cnn_ibvs_ros.processes import NodeProcess
+    from cnn_ibvs_ros.nodes.msg_conversions import pose_stamped_to_pose4
+    from cnn_ibvs_ros.tools.processes import NodeProcess
 
     got = _probe(ros_context, executor)
     truth = {}
@@ -169,7 +169,7 @@ def test_tf_from_the_sim_process_composes_to_the_ground_truth_camera_pose(ros_co
         teleport = probe.create_publisher(PoseStamped, '/mh5_sim/teleport', 10)
         assert spin(lambda: got['static'] and len(got['tf']) >= 3, timeout=60), proc.log_tail()
         # move the arm away from home so the check is not of a single pose
-        from cnn_ibvs_ros.msg_conversions import pose4_to_pose_stamped
+        from cnn_ibvs_ros.nodes.msg_conversions import pose4_to_pose_stamped
         target = [0.43, 0.03, 0.35, 0.4]
         teleport.publish(pose4_to_pose_stamped(target))
         assert spin(lambda: any(np.allclose(p, target, atol=1e-3) for p in truth.values()),

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from cnn_ibvs_ros.trials import (SCENARIOS, TrialRanges, TrialResult, clip_start,
+from cnn_ibvs_ros.control.trials import (SCENARIOS, TrialRanges, TrialResult, clip_start,
                                  draw_scenario_trials, format_suite, format_table, results_json,
                                  summarize, summarize_groups)
 

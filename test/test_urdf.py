@@ -5,9 +5,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from cnn_ibvs_ros.kinematics import JOINT_NAMES, MH5_JOINT_SPEED
-from cnn_ibvs_ros.sim import MH5Sim
-from cnn_ibvs_ros.urdf_kinematics import (UrdfModel, axis_angle_to_matrix, matrix_to_quaternion,
+from cnn_ibvs_ros.simulation.kinematics import JOINT_NAMES, MH5_JOINT_SPEED
+from cnn_ibvs_ros.simulation.sim import MH5Sim
+from cnn_ibvs_ros.simulation.urdf_kinematics import (UrdfModel, axis_angle_to_matrix, matrix_to_quaternion,
                                           quaternion_to_matrix, rpy_to_matrix, urdf_path)
 
 

@@ -1,4 +1,4 @@
-"""Regenerate cnn_ibvs_ros/assets/platform_texture.png (deterministic).
+"""Regenerate cnn_ibvs_ros/simulation/assets/platform_texture.png (deterministic).
 
 The platform's surface: low-contrast (+-6 % brightness) grey blotches at ~2, 5 and 15 mm plus
 streaks along x, like a sand-blasted / brushed steel plate. The block stays close in colour;

@@ -1,0 +1,1 @@
+"""The servo law with its safety state machine, and demo trials (no ROS)."""

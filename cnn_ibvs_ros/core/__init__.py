@@ -1,0 +1,1 @@
+"""Poses, estimates and their frames, shared by every layer (no ROS)."""

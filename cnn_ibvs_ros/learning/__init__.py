@@ -1,0 +1,1 @@
+"""Datasets, the CNN, training, evaluation, checkpoints and the classical baseline (no ROS)."""

@@ -1,0 +1,1 @@
+"""The ROS 2 nodes: thin wrappers around the cores, and message conversions."""

@@ -1,0 +1,435 @@
+"""pose_estimator: the CNN as a ROS 2 node (one stream per image, shared weights).
+
+Subscribes ``camera/image_raw`` and publishes the estimate of every frame it processes on
+``pose_estimate/current`` (geometry_msgs/PoseWithCovarianceStamped, stamped with the image's
+stamp; frame_id = the estimate's reference frame, ``part`` for part-relative models; infinite
+variances = invalid: the part is not (fully) in view, the pose is outside the trained range or
+the image is garbage, see :mod:`cnn_ibvs_ros.core.estimate`).  The goal image's pose goes on
+``pose_estimate/goal`` (PoseStamped, latched).  The goal comes from ``~/capture_goal`` (latest
+camera frame), the ``goal_image`` topic or the ``goal_image_path`` parameter; a goal image whose
+estimate is invalid is refused.  ``~/clear_goal`` drops it and publishes an all-NaN pose on
+``pose_estimate/goal`` (latched), which consumers read as "no goal"; so does every start-up, so
+a restarted estimator never leaves an old goal in force.
+
+Threading: subscription callbacks only store the newest message; one worker thread decodes,
+runs torch and publishes.  A frame arriving while the worker is busy replaces the pending one
+(counted as skipped).  Goal images are estimated on the same worker, with ``predict_one``.
+"""
+import math
+import re
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import rclpy.clock
+
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from sensor_msgs.msg import Image
+from std_srvs.srv import Trigger
+
+from cnn_ibvs_ros.nodes.node_main import run_node
+from cnn_ibvs_ros.learning.checkpoint import CheckpointError, load_estimator
+from cnn_ibvs_ros.learning.classical import ClassicalEstimator
+from cnn_ibvs_ros.core.estimate import CAMERA_FRAME, PART_FRAME
+from cnn_ibvs_ros.simulation.tf_frames import estimated_part_transform
+from cnn_ibvs_ros.core.frame_gaps import FrameGapDetector
+from cnn_ibvs_ros.nodes.image_conversion import (ImageConversionError, WarningThrottle, image_msg_to_rgb,
+                                           load_image_file)
+from cnn_ibvs_ros.nodes.msg_conversions import estimate_to_pose_cov_stamped, pose4_to_pose_stamped
+
+DEVICE_PATTERN = re.compile(r'auto|cpu|cuda(:\d+)?')
+DEVICE_CHOICES = 'auto, cpu, cuda, cuda:N'
+METHODS = ('cnn', 'orb')
+GOAL_WAIT_S = 30.0
+DIAGNOSTICS_PERIOD = 1.0    # s of wall time, as diagnostic_updater          # how long ~/capture_goal waits for the goal's estimate
+WARN_THROTTLE_S = 5.0
+
+IMAGE_QOS = QoSProfile(
+    history=qos_profile_sensor_data.history, depth=1,
+    reliability=qos_profile_sensor_data.reliability,
+    durability=qos_profile_sensor_data.durability)
+LATCHED_QOS = QoSProfile(
+    depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class GoalRefused(Exception):
+    """A goal image whose estimate is invalid (no part in view, ...)."""
+
+
+def _format_pose(pose):
+    return 'x={:.4f} y={:.4f} z={:.4f} rz={:.4f}'.format(*pose)
+
+
+class PoseEstimatorNode(Node):
+    """Thin wrapper around :func:`cnn_ibvs_ros.learning.checkpoint.load_estimator`."""
+
+    NODE_NAME = 'pose_estimator'
+
+    def __init__(self, **kwargs):
+        super().__init__(self.NODE_NAME, **kwargs)
+        self._declare_parameters()
+        device = self.get_parameter('device').value
+        if not DEVICE_PATTERN.fullmatch(device):
+            raise ValueError(f"parameter device='{device}': must be one of {DEVICE_CHOICES}")
+        torch_threads = self.get_parameter('torch_threads').value
+        if torch_threads < 0:
+            raise ValueError(f'parameter torch_threads={torch_threads}: must be >= 0')
+        if self.get_parameter('method').value not in METHODS:
+            raise ValueError(f"parameter method='{self.get_parameter('method').value}': must be "
+                             f"one of {', '.join(METHODS)}")
+        min_confidence = self.get_parameter('min_confidence').value
+        if not 0.0 < min_confidence < 1.0:
+            raise ValueError(f'parameter min_confidence={min_confidence}: must be in (0, 1)')
+        self._lock = threading.Lock()
+        self._stopping = False
+        self._latest = None          # newest camera frame (for ~/capture_goal)
+        self._pending = None         # newest frame not yet taken by the worker
+        self._counts = {'processed': 0, 'invalid': 0, 'skipped': 0, 'bad': 0}
+        self._goal_pose = None       # cached goal estimate, None = no goal
+        self._goal_generation = 0    # bumped by every goal change, so stale jobs don't publish
+        self._staged_goal = None     # (path, image) validated by the parameter callback
+        self._throttle = WarningThrottle(WARN_THROTTLE_S)   # one per kind of problem
+        self._gaps = FrameGapDetector()
+        self._last_estimate = None   # the latest Estimate, for diagnostics
+        self._reported_missing = 0
+        # The one thread that runs torch: it loads the model, then serves frames and goals.
+        self._worker = ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix='pose_estimator_worker',
+            initializer=self._init_worker, initargs=(torch_threads,))
+        try:  # CheckpointError (file + problem) propagates: no model, no node.
+            cnn = self._worker.submit(
+                load_estimator, self.get_parameter('model_path').value or None, device,
+                min_confidence).result()
+        except BaseException:
+            self._worker.shutdown()
+            raise
+        self.get_logger().info(
+            f'model loaded on {cnn.device}, input size {cnn.input_size}, '
+            f"estimates in frame '{cnn.reference_frame}'")
+        self._estimators = {'cnn': cnn, 'orb': ClassicalEstimator(
+            goal_depth=self.get_parameter('orb_goal_depth').value)}
+        self._estimator = self._estimators[self.get_parameter('method').value]
+        self._frame_id = self._estimator.reference_frame
+
+        self._current_pub = self.create_publisher(
+            PoseWithCovarianceStamped, 'pose_estimate/current', 1)
+        self._goal_pub = self.create_publisher(PoseStamped, 'pose_estimate/goal', LATCHED_QOS)
+        self._publish_no_goal()   # a (re)started estimator has no goal: say so, latched
+        self._tf_pub = self._make_tf_publisher()
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics,
+                          clock=rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME))
+        self._image_sub = self.create_subscription(
+            Image, 'camera/image_raw', self._on_image, IMAGE_QOS)
+        self.create_subscription(Image, 'goal_image', self._on_goal_image, 1)
+        self.create_service(Trigger, '~/capture_goal', self._on_capture_goal)
+        self.create_service(Trigger, '~/clear_goal', self._on_clear_goal)
+
+        goal_path = self.get_parameter('goal_image_path').value
+        if goal_path:
+            try:
+                self._set_goal(load_image_file(goal_path), f"file '{goal_path}'", None)
+            except ImageConversionError as exc:
+                self.get_logger().error(f'goal_image_path: {exc}; starting without a goal')
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+    def _declare_parameters(self):
+        def desc(text, type_, read_only=False, constraints=''):
+            return ParameterDescriptor(description=text, type=type_, read_only=read_only,
+                                       additional_constraints=constraints)
+
+        string, integer = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_INTEGER
+        self.declare_parameter('model_path', '', desc(
+            "checkpoint (.pt) to load; '' = the shipped model", string, read_only=True))
+        self.declare_parameter('device', 'auto', desc(
+            'torch device for inference', string, True, 'one of: ' + DEVICE_CHOICES))
+        self.declare_parameter('torch_threads', 1, desc(
+            'CPU threads for torch on the worker; 0 = torch default', integer, True, '>= 0'))
+        self.declare_parameter('goal_image_path', '', desc(
+            "image file used as the goal; setting it (again) loads it; '' = none", string))
+        self.declare_parameter('min_confidence', 0.5, desc(
+            'an estimate whose part-in-view confidence is below this is invalid',
+            ParameterType.PARAMETER_DOUBLE, True, 'in (0, 1)'))
+        self.declare_parameter('method', 'cnn', desc(
+            'estimator: cnn (the network, part-relative) or orb (the classical baseline: ORB '
+            'matches + RANSAC similarity against the goal image); a change clears the goal',
+            string, constraints='one of: ' + ', '.join(METHODS)))
+        self.declare_parameter('part_frame', 'part', desc(
+            "TF frame of the estimated part: every valid part-relative estimate is sent on /tf "
+            "as <image frame_id> -> part_frame at the image's stamp; '' = no TF",
+            string, read_only=True))
+        self.declare_parameter('orb_goal_depth', 0.31, desc(
+            'method orb: distance (m) from the goal camera to the platform plane; scales the '
+            'translation estimates', ParameterType.PARAMETER_DOUBLE, constraints='in (0.05, 2]'))
+
+    # ---------------------------------------------------------------- parameters
+
+    def _validate_parameters(self, params):
+        """on-set callback: refuse bad values; a goal file is loaded here so errors can refuse."""
+        self._staged_goal = None
+        for param in params:
+            if param.name == 'method' and param.value not in METHODS:
+                return SetParametersResult(
+                    successful=False, reason=f'method must be one of {", ".join(METHODS)}')
+            if param.name == 'orb_goal_depth' and not 0.05 < param.value <= 2.0:
+                return SetParametersResult(
+                    successful=False, reason='orb_goal_depth must be in (0.05, 2] m')
+            if param.name == 'goal_image_path' and param.value:
+                try:
+                    self._staged_goal = (param.value, load_image_file(param.value))
+                except ImageConversionError as exc:
+                    return SetParametersResult(
+                        successful=False, reason=f'{exc}; the current goal is kept')
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params):
+        """post-set callback: act on accepted values."""
+        for param in params:
+            if param.name == 'orb_goal_depth':
+                self._worker.submit(self._estimators['orb'].set_goal_depth, param.value)
+            if param.name == 'method' and self._estimators[param.value] is not self._estimator:
+                self._worker.submit(self._switch_method, param.value).result()
+        if self._staged_goal is not None:
+            path, image = self._staged_goal
+            self._staged_goal = None
+            self._set_goal(image, f"file '{path}'", None)
+
+    # ---------------------------------------------------------------- camera frames
+
+    def _on_image(self, msg):
+        with self._lock:
+            self._latest = msg
+            if self._stopping:
+                return
+            replaced = self._pending is not None
+            self._pending = msg
+        if replaced:  # the worker will pick up this newer frame instead
+            skipped = self._count('skipped')
+            self.get_logger().debug(f'{skipped} frames skipped so far (worker busy)',
+                                    throttle_duration_sec=WARN_THROTTLE_S)
+        else:
+            self._worker.submit(self._process_pending)
+
+    def _count(self, key):
+        with self._lock:
+            self._counts[key] += 1
+            return self._counts[key]
+
+    def _process_pending(self):
+        """Worker: decode the newest frame, estimate its pose, publish it."""
+        with self._lock:
+            msg, self._pending = self._pending, None
+            missing = self._gaps.update(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+        if missing and self._throttle.ready('gap'):
+            self.get_logger().warn(f'{missing} camera frame(s) missing before the one stamped '
+                                   f'{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} '
+                                   f'({self._gaps.missing} so far; see docs/safety.md on the '
+                                   f'DDS profile)')
+        try:
+            image = image_msg_to_rgb(msg)
+        except ImageConversionError as exc:
+            bad = self._count('bad')
+            if self._throttle.ready(exc.kind):
+                self.get_logger().warn(f'skipping camera frame: {exc} ({bad} bad frames so far)')
+            return
+        try:
+            estimate = self._estimator.estimate(image)
+        except Exception as exc:  # keep the worker alive whatever torch throws
+            if self._throttle.ready('inference'):
+                self.get_logger().error(f'inference failed: {exc!r}')
+            return
+        self._last_estimate = estimate
+        self._current_pub.publish(estimate_to_pose_cov_stamped(estimate, msg.header.stamp))
+        if self._tf_pub is not None and estimate.valid and estimate.frame == PART_FRAME:
+            self._publish_part_tf(estimate.pose, msg.header)
+        self._count('processed' if estimate.valid else 'invalid')
+        if not estimate.valid and self._throttle.ready('invalid'):
+            self.get_logger().warn(f'invalid estimate: {estimate.reason}')
+
+    # ---------------------------------------------------------------- goal
+
+    def _set_goal(self, image, source, stamp):
+        """Queue the estimate of a goal image on the worker; returns its Future (-> pose)."""
+        with self._lock:
+            self._goal_generation += 1
+            generation = self._goal_generation
+        return self._worker.submit(self._estimate_goal, image, source, stamp, generation)
+
+    def _estimate_goal(self, image, source, stamp, generation):
+        try:
+            estimate = self._estimator.estimate_goal(image)
+        except Exception as exc:
+            self.get_logger().error(f'goal from {source} not set: inference failed: {exc!r}')
+            raise
+        if not estimate.valid:
+            kept = getattr(self._estimator, 'has_goal', True)   # orb drops its old goal
+            if not kept:
+                with self._lock:
+                    self._goal_generation += 1
+                    self._goal_pose = None
+                    self._publish_no_goal()
+            self.get_logger().error(f'goal from {source} refused: {estimate.reason}; '
+                                    f"{'the current goal is kept' if kept else 'no goal now'}")
+            raise GoalRefused(estimate.reason)
+        pose = estimate.pose
+        with self._lock:
+            if generation != self._goal_generation:   # cleared or replaced meanwhile
+                return pose
+            self._goal_pose = pose
+            stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
+            self._goal_pub.publish(pose4_to_pose_stamped(pose, stamp, self._frame_id))
+        self.get_logger().info(f'goal set from {source}: {_format_pose(pose)}')
+        return pose
+
+    def _on_goal_image(self, msg):
+        try:
+            image = image_msg_to_rgb(msg)
+        except ImageConversionError as exc:
+            self.get_logger().warn(f'ignoring goal_image: {exc}',
+                                   throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        self._set_goal(image, 'goal_image topic', msg.header.stamp)
+
+    def _on_capture_goal(self, request, response):
+        with self._lock:
+            msg = self._latest
+        if msg is None:
+            response.success = False
+            response.message = f'no camera frame received yet on {self._image_sub.topic_name}'
+            return response
+        try:
+            image = image_msg_to_rgb(msg)
+        except ImageConversionError as exc:
+            response.success = False
+            response.message = f'latest camera frame unusable: {exc}'
+            return response
+        future = self._set_goal(image, 'captured camera frame', msg.header.stamp)
+        try:
+            pose = future.result(timeout=GOAL_WAIT_S)
+        except GoalRefused as exc:
+            response.success = False
+            response.message = f'goal refused: {exc}'
+            return response
+        except Exception as exc:
+            response.success = False
+            response.message = f'goal estimate failed: {exc!r}'
+            return response
+        response.success = True
+        response.message = 'goal captured: ' + _format_pose(pose)
+        return response
+
+    def _on_clear_goal(self, request, response):
+        with self._lock:
+            had_goal = self._goal_pose is not None
+            self._goal_generation += 1
+            self._goal_pose = None
+            self._publish_no_goal()
+        response.success = True
+        response.message = 'goal cleared' if had_goal else 'there was no goal'
+        self.get_logger().info(response.message)
+        return response
+
+    def _publish_diagnostics(self):
+        """`<full name>: estimator` at 1 Hz of wall time: counts, gaps, the latest validity."""
+        with self._lock:
+            counts, missing, estimate = dict(self._counts), self._gaps.missing, self._last_estimate
+        level, message = DiagnosticStatus.OK, 'estimating'
+        if estimate is None:
+            level, message = DiagnosticStatus.WARN, 'no camera frame estimated yet'
+        elif not estimate.valid:
+            level, message = DiagnosticStatus.WARN, f'invalid: {estimate.reason}'
+        if missing > self._reported_missing:
+            level = max(level, DiagnosticStatus.WARN)
+            message += f'; {missing - self._reported_missing} frame(s) missing in the last period'
+        self._reported_missing = missing
+        values = [KeyValue(key='method', value=self.get_parameter('method').value),
+                  KeyValue(key='frame', value=self._frame_id),
+                  KeyValue(key='goal', value=str(self._goal_pose is not None)),
+                  KeyValue(key='confidence',
+                           value='' if estimate is None else f'{estimate.confidence:.3f}'),
+                  KeyValue(key='missing frames', value=str(missing))]
+        values += [KeyValue(key=f'{key} frames', value=str(n)) for key, n in counts.items()]
+        status = DiagnosticStatus(level=level, name=f'{self.get_fully_qualified_name()}: estimator',
+                                  message=message, hardware_id='camera', values=values)
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(array)
+
+    def _make_tf_publisher(self):
+        """/tf publisher for the estimated part, or None (part_frame '' or no tf2_msgs)."""
+        if not self.get_parameter('part_frame').value:
+            return None
+        try:
+            from tf2_msgs.msg import TFMessage
+        except ImportError:
+            self.get_logger().warn('tf2_msgs is not installed: the estimated part is not sent '
+                                   'on /tf (see docs/tf_and_description.md)')
+            return None
+        self._tf_message = TFMessage
+        return self.create_publisher(TFMessage, '/tf', 10)
+
+    def _publish_part_tf(self, pose, header):
+        """<camera frame> -> part_frame from a part-relative estimate, at the image's stamp."""
+        from geometry_msgs.msg import TransformStamped
+        frame = estimated_part_transform(pose, header.frame_id or CAMERA_FRAME,
+                                         self.get_parameter('part_frame').value)
+        msg = TransformStamped()
+        msg.header.stamp = header.stamp
+        msg.header.frame_id, msg.child_frame_id = frame.parent, frame.child
+        t, r = msg.transform.translation, msg.transform.rotation
+        t.x, t.y, t.z = frame.translation
+        r.x, r.y, r.z, r.w = frame.rotation
+        self._tf_pub.publish(self._tf_message(transforms=[msg]))
+
+    def _switch_method(self, method):
+        """Worker: make ``method`` the estimator; the goal is cleared (it was another's)."""
+        with self._lock:
+            self._goal_generation += 1
+            self._goal_pose = None
+            self._estimator = self._estimators[method]
+            self._frame_id = self._estimator.reference_frame
+            self._publish_no_goal()
+        self.get_logger().info(f"method {method}: estimates in frame '{self._frame_id}'; "
+                               f'goal cleared, set a new one')
+
+    def _publish_no_goal(self):
+        """The latched all-NaN pose: "no goal" for current and late subscribers."""
+        self._goal_pub.publish(pose4_to_pose_stamped(
+            [math.nan] * 4, self.get_clock().now().to_msg(), self._frame_id))
+
+    # ---------------------------------------------------------------- state and shutdown
+
+    @property
+    def goal_pose(self):
+        """Cached (4,) goal estimate, or None without a goal."""
+        with self._lock:
+            return self._goal_pose
+
+    @property
+    def frame_counts(self):
+        """Counts of camera frames: processed (valid estimate), invalid (estimate marked
+        invalid), skipped (replaced while busy), bad (undecodable)."""
+        with self._lock:
+            return dict(self._counts)
+
+    @staticmethod
+    def _init_worker(torch_threads):
+        if torch_threads:
+            import torch
+            torch.set_num_threads(torch_threads)
+
+    def destroy_node(self):
+        """Stop the worker (finishing the job it is on) before destroying the node."""
+        with self._lock:
+            self._stopping = True
+        self._worker.shutdown(wait=True, cancel_futures=True)
+        return super().destroy_node()
+
+
+def main(args=None):
+    """Entry point of ``ros2 run cnn_ibvs_ros pose_estimator``."""
+    return run_node(PoseEstimatorNode, args, fatal=(CheckpointError, ValueError))

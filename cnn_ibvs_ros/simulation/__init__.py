@@ -1,0 +1,1 @@
+"""The MuJoCo MH5, its kinematics, URDF and TF transforms (no ROS)."""

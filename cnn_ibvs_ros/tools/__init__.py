@@ -1,0 +1,1 @@
+"""The cnn_ibvs command: demo, benchmarks, bags, fault injection, process starter."""
