@@ -106,7 +106,7 @@ def test_not_a_checkpoint(tmp_path):
         load_checkpoint(text)
     foreign = tmp_path / 'foreign.pt'
     torch.save({'weights': torch.zeros(3)}, foreign)
-    with pytest.raises(CheckpointError, match='foreign.pt: not a cnn_ibvs_ros.learning.checkpoint'):
+    with pytest.raises(CheckpointError, match='foreign.pt: not a cnn_ibvs_ros.checkpoint'):
         load_checkpoint(foreign)
     with pytest.raises(CheckpointError, match='not a file'):
         load_checkpoint(tmp_path)

@@ -154,7 +154,7 @@ def test_broken_datasets_raise_dataset_error(small, tmp_path):
     with pytest.raises(ds.DatasetError, match='line'):
         ds.Dataset(broken)
     (broken / 'metadata.json').write_text('{"format": "something else"}')
-    with pytest.raises(ds.DatasetError, match='not a cnn_ibvs_ros.learning.dataset'):
+    with pytest.raises(ds.DatasetError, match='not a cnn_ibvs_ros.dataset'):
         ds.Dataset(broken)
     with pytest.raises(ds.DatasetError, match='no such dataset'):
         ds.Dataset(tmp_path / 'absent')

@@ -3,7 +3,7 @@
 A checkpoint is one ``torch.save`` file of plain python types and tensors only, so it loads
 with ``torch.load(weights_only=True)``::
 
-    format, format_version   'cnn_ibvs_ros.learning.checkpoint', 1
+    format, format_version   'cnn_ibvs_ros.checkpoint', 1
     preset, config           network preset name and its full layer config (rebuilds PoseNet)
     input_size               [width, height] of the network input
     normalization            {'ranges': {dof: [low, high]}} (m, rad): target normalisation
@@ -33,7 +33,7 @@ from cnn_ibvs_ros.core.estimate import BASE_FRAME, Estimate
 from cnn_ibvs_ros.learning.network import PRESETS, PoseNet, TwoStreamNet, preprocess
 from cnn_ibvs_ros.learning.normalization import PoseNormalizer
 
-FORMAT_NAME = 'cnn_ibvs_ros.learning.checkpoint'
+FORMAT_NAME = 'cnn_ibvs_ros.checkpoint'   # a format marker, not a module path
 FORMAT_VERSION = 1
 DEFAULT_MODEL_PATH = Path(__file__).parent / 'models' / 'default.pt'
 REQUIRED_KEYS = ('preset', 'config', 'input_size', 'normalization', 'state_dict')

@@ -31,7 +31,7 @@ import numpy as np
 
 from cnn_ibvs_ros.core.pose import DOF_NAMES
 
-FORMAT_NAME = 'cnn_ibvs_ros.learning.dataset'
+FORMAT_NAME = 'cnn_ibvs_ros.dataset'   # a format marker, not a module path
 FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)   # version 1: no valid column (every image valid)
 PARTIAL_SUFFIX = '.partial'
