@@ -60,6 +60,7 @@ def test_summary_medians_and_rate():
                _result(0, True, 20, [0.0, 0, 0, 0], 'no_part', 'orb', travel=0.4)]
     s = summarize(results[:3])
     assert s['converged'] == 2 and s['trials'] == 3
+    assert s['reached'] == 1            # converged AND within 1 mm / 0.5 deg of the taught view
     assert s['median_steps'] == 12
     assert s['median_final_true_error']['x_mm'] == 1.0
     assert s['max_final_true_error']['rz_deg'] == 1.0

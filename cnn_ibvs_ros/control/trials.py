@@ -16,6 +16,9 @@ import numpy as np
 from cnn_ibvs_ros.core.pose import pose_error, to_display_units
 
 DEG = math.pi / 180.0
+# A trial *reached* the taught view when it converged with a final TRUE part-relative error
+# within these (the targets: 1 mm, 0.5 deg); no_part trials reach it by not moving.
+REACHED_TOLERANCE = (0.001, 0.001, 0.001, 0.5 * DEG)
 
 
 @dataclass
@@ -125,6 +128,11 @@ class TrialResult:
     moved: bool = True           # whether any motion command was sent
 
     @property
+    def reached(self):
+        """Converged and within REACHED_TOLERANCE of the taught view (TRUE, part-relative)."""
+        return bool(self.converged and np.all(np.abs(self.final_true_error) <= REACHED_TOLERANCE))
+
+    @property
     def initial_true_error(self):
         return pose_error(self.start, self.goal).tolist()
 
@@ -144,6 +152,8 @@ def summarize(results):
         'trials': len(results),
         'converged': len(conv),
         'convergence_rate': len(conv) / len(results),
+        'reached': sum(r.reached for r in results),
+        'reached_rate': sum(r.reached for r in results) / len(results),
         'median_final_true_error': dict(zip(('x_mm', 'y_mm', 'z_mm', 'rz_deg'),
                                             np.median(final, axis=0).round(4).tolist())),
         'max_final_true_error': dict(zip(('x_mm', 'y_mm', 'z_mm', 'rz_deg'),
@@ -171,15 +181,18 @@ def _fmt4(err):
 
 def format_suite(results):
     """One line per (scenario, method): convergence, median steps, median |TRUE error|, travel."""
-    head = (f"{'scenario':<14}{'method':<7}{'converged':>10}{'steps':>7}  "
+    head = (f"{'scenario':<14}{'method':<7}{'converged':>10}{'reached':>9}{'steps':>7}  "
             f"{'median |TRUE error| x, y, z mm / Rz deg':>40}{'max travel mm':>15}")
     lines = [head, '-' * len(head)]
     for g in summarize_groups(results):
         med = g['median_final_true_error']
         err = f"{med['x_mm']:6.2f} {med['y_mm']:6.2f} {med['z_mm']:6.2f} / {med['rz_deg']:5.2f}"
         lines.append(f"{g['scenario']:<14}{g['method']:<7}{g['converged']:>5}/{g['trials']:<4}"
+                     f"{g['reached']:>4}/{g['trials']:<4}"
                      f"{g.get('median_steps', float('nan')):>7.1f}  {err:>40}"
                      f"{g['max_travel_mm']:>15.1f}")
+    lines.append('reached: converged with a final TRUE error relative to the part within 1 mm and '
+                 '0.5 deg (no_part: the arm held still)')
     return '\n'.join(lines)
 
 

@@ -18,7 +18,7 @@ def plot_scenarios(results, out_dir):
     for scenario in scenarios:
         rows = [r for r in results if r.scenario == scenario]
         methods = list(dict.fromkeys(r.method for r in rows))
-        fig = Figure(figsize=(12, 4))
+        fig = Figure(figsize=(12, 4.5), layout='constrained')
         ax_err, ax_steps = fig.subplots(1, 2, gridspec_kw={'width_ratios': [3, 1]})
         width = 0.8 / len(methods)
         for m, method in enumerate(methods):
@@ -31,7 +31,7 @@ def plot_scenarios(results, out_dir):
                                alpha=0.7, label=method if d == 0 else None)
                 ax_err.hlines(np.median(err[:, d]), x[d] - width / 2, x[d] + width / 2,
                               color=f'C{m}')
-            converged = sum(r.converged for r in mine)
+            converged = sum(r.reached for r in mine)
             if scenario == 'no_part':
                 values, what = [r.travel_mm for r in mine], 'camera travel (mm)'
             else:
@@ -47,10 +47,9 @@ def plot_scenarios(results, out_dir):
         ax_err.legend(fontsize=8)
         ax_err.grid(alpha=0.3)
         ax_steps.set_xticks(range(len(methods)), methods)
-        ax_steps.set_title('converged / trials at the bottom', fontsize=8)
+        ax_steps.set_title('reached / trials at the bottom', fontsize=8)
         ax_steps.grid(alpha=0.3)
         fig.suptitle(f'scenario {scenario}: {len(rows)} trials')
-        fig.tight_layout()
         path = Path(out_dir) / f'scenario_{scenario}.png'
         fig.savefig(path, dpi=90)
         paths.append(path)
