@@ -223,12 +223,23 @@ def test_estimates_in_another_frame_are_refused():
 def test_a_jump_beyond_the_commanded_motion_is_refused_until_estimates_return():
     ctrl = make(jump_tolerance=(0.005, 0.005, 0.005, 0.05), gains=(0.0, 0.0, 0.0, 0.0))
     feed(ctrl, 0.0, offset(0.01))
-    for k in range(1, 4):                            # the same wrong pose again and again
-        out = feed(ctrl, 0.03 * k, offset(0.03))
+    for k, jump in enumerate((0.03, 0.05, 0.03, 0.05), 1):   # outliers that keep changing
+        out = feed(ctrl, 0.03 * k, offset(jump))
         assert out.state is ServoState.UNTRUSTED and 'jumped' in out.reason
-    assert feed(ctrl, 0.15, offset(0.012)).state is ServoState.SERVOING
+    assert feed(ctrl, 0.15, offset(0.012)).state is ServoState.SERVOING   # back near it
     ctrl.set_enabled(True)                           # re-enable accepts a new pose
     assert feed(ctrl, 0.18, offset(0.03)).state is ServoState.SERVOING
+
+
+def test_agreeing_estimates_of_the_still_arm_become_the_new_reference_after_a_jump():
+    ctrl = make(jump_tolerance=(0.005, 0.005, 0.005, 0.05), gains=(10.0, 10.0, 10.0, 10.0))
+    feed(ctrl, 0.0, offset(0.01))
+    feed(ctrl, 0.03, offset(0.01))
+    states = [feed(ctrl, 0.06 + 0.03 * k, offset(0.03)).state for k in range(3)]
+    assert states[:2] == [ServoState.UNTRUSTED] * 2     # the arm stands still (zero sent) ...
+    assert states[2] is ServoState.SERVOING              # ... and 3 agreeing estimates re-anchor
+    out = feed(ctrl, 0.16, offset(0.0299))
+    assert out.state is ServoState.SERVOING and out.velocity.any()
 
 
 def test_motion_the_commands_explain_is_trusted():

@@ -29,8 +29,9 @@ time once that clock has not advanced for ``input_timeout``:
 * ``no_goal``     -- no goal pose (before any motion).
 * ``untrusted``   -- the trust gate refuses the latest estimate: marked invalid, in another
   frame than the goal, outside the trusted range, older than the one before (out of order), or
-  a jump from the last trusted estimate larger than the commanded motion explains.  Recovers by itself when trusted estimates
-  return (convergence is detected afresh).
+  a jump from the last trusted estimate larger than the commanded motion explains.  Recovers by
+  itself when trusted estimates return, or when 3 estimates of the still arm agree (a new
+  reference, as two do after enable); convergence is counted afresh.
 * ``fault``       -- latched: input lost, goal gone, the clock or the image stamps jumped back
   (image stamps by more than ``input_timeout``), or the estimate source restarted, after motion
   was commanded.  Stays until :meth:`set_enabled`.
@@ -61,6 +62,8 @@ MAX_INPUT_TIMEOUT = 1.0      # s; longer switches the input watchdog off in prac
 MAX_JUMP_TOLERANCE = (0.05, 0.05, 0.05, math.radians(30.0))   # wider switches the gate off
 COMMAND_FRAMES = (CAMERA_FRAME, BASE_FRAME)
 CONFIRM_CANDIDATES = 5       # estimates kept while waiting for two that agree (after enable)
+REANCHOR_AGREEING = 3        # after a refused jump, this many agreeing estimates of the still
+                             # arm become the new reference (as two do after enable)
 CONFIRMING = 'enabled, waiting for two current pose estimates that agree'
 
 
@@ -271,6 +274,7 @@ class ServoController:
         self._untrusted = ''            # why the latest sample is refused ('' = trusted)
         self._trusted = None            # (pose, time) of the last trusted sample
         self._candidates = []           # recent estimates while none is trusted yet
+        self._jumped = []               # consecutive estimates refused as jumps, arm still
         self._commands = []             # (ros time, velocity) sent, oldest first
         self._fault = ''
         self._armed = False             # motion commanded since the last enable
@@ -306,6 +310,7 @@ class ServoController:
         self._armed = False
         self._trusted = None
         self._candidates = []
+        self._jumped = []
         self._untrusted = CONFIRMING if self._enabled else ''
         self._reset_convergence()
 
@@ -423,6 +428,7 @@ class ServoController:
         self._untrusted = (out_of_order or self._distrust(self._sample)) if self._enabled else ''
         if not self._untrusted:
             self._trusted = (pose, image_time)
+            self._jumped = []
 
     def _distrust(self, sample):
         """Why ``sample`` may not be acted on, or ''."""
@@ -449,10 +455,30 @@ class ServoController:
         deviation = np.abs(pose_error(pose, ref_pose + moved))
         allowed = np.array(cfg.jump_tolerance) + peak / cfg.estimate_rate
         if np.any(deviation > allowed):
+            if self._reanchor(pose):
+                return ''
             return (f'estimate jumped {format_error(deviation)} from the last trusted one '
                     f'beyond the commanded motion (allowed {format_error(allowed)}); waiting '
-                    f'for estimates near it, or re-enable to accept the new pose')
+                    f'for estimates near it, or {REANCHOR_AGREEING} agreeing ones of the still '
+                    f'arm')
         return ''
+
+    def _reanchor(self, pose):
+        """After refused jumps: True once REANCHOR_AGREEING consecutive estimates, taken while
+        no motion was commanded, agree within jump_tolerance (a new reference, as after enable).
+
+        A noisy estimator's jump stops the arm for a few frames instead of for good; a single
+        outlier or estimates that keep changing never become the reference.
+        """
+        tolerance = np.array(self.config.jump_tolerance)
+        if not self._stopped or (self._jumped and not np.all(
+                np.abs(pose_error(pose, self._jumped[-1])) <= tolerance)):
+            self._jumped = []
+        self._jumped.append(pose)
+        if len(self._jumped) >= REANCHOR_AGREEING:
+            self._jumped = []
+            return True
+        return False
 
     def _confirm(self, pose):
         """With no trusted estimate yet (after enable): '' once two estimates agree, else why.
