@@ -24,7 +24,7 @@ import yaml
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.executors import ExternalShutdownException
 from rclpy.parameter import Parameter
-from rcl_interfaces.srv import GetParameters, SetParameters
+from rcl_interfaces.srv import GetParameters, SetParametersAtomically
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
@@ -80,8 +80,9 @@ class DemoDriver(LoopClient):
         self.place_part_pub = self.create_publisher(PoseStamped, 'mh5_sim/place_part', 10)
         self.sim_services = {name: self.create_client(Trigger, f'mh5_sim/{name}')
                              for name in ('reset', 'remove_part', 'randomize_scene')}
-        self.param_clients = {node: self.create_client(SetParameters, f'{node}/set_parameters')
-                              for node in ('mh5_sim', 'pose_estimator', 'servo_controller')}
+        self.param_clients = {
+            node: self.create_client(SetParametersAtomically, f'{node}/set_parameters_atomically')
+            for node in ('mh5_sim', 'pose_estimator', 'servo_controller')}
         self.controller_params = self.create_client(GetParameters, 'servo_controller/get_parameters')
         self.tolerances = None
 
@@ -129,13 +130,12 @@ class DemoDriver(LoopClient):
         return reply.message
 
     def set_params(self, node, **values):
-        """Set parameters of ``node``; RuntimeError naming the refused one."""
-        request = SetParameters.Request(parameters=[
+        """Set parameters of ``node`` together (validated as one); RuntimeError if refused."""
+        request = SetParametersAtomically.Request(parameters=[
             Parameter(name, value=value).to_parameter_msg() for name, value in values.items()])
-        reply = self.call(self.param_clients[node], request)
-        for name, result in zip(values, reply.results):
-            if not result.successful:
-                raise RuntimeError(f'{node} refused {name}={values[name]!r}: {result.reason}')
+        result = self.call(self.param_clients[node], request).result
+        if not result.successful:
+            raise RuntimeError(f'{node} refused {values}: {result.reason}')
 
     def place_part(self, x, y, yaw):
         """Move the part and wait until the ground truth shows it there."""
