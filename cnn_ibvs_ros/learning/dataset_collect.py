@@ -456,7 +456,7 @@ def add_arguments(parser):
     parser.add_argument('--samples', type=int, help='number of images (config: samples)')
     parser.add_argument('--seed', type=int, help='base seed of the pose draws (config: seed)')
     parser.add_argument('--standoff', type=float, nargs=2, metavar=('LOW', 'HIGH'),
-                        help='camera standoff above the block top, m (config: standoff_m)')
+                        help='camera standoff above the part top, m (config: standoff_m)')
     parser.add_argument('--x-offset', type=float,
                         help='max |camera x - part x|, m, base axes (config: x_offset_m)')
     parser.add_argument('--y-offset', type=float,
@@ -464,7 +464,7 @@ def add_arguments(parser):
     parser.add_argument('--rz-deg', type=float,
                         help='max |camera Rz - part yaw|, deg; 180 = any (config: rz_deg)')
     parser.add_argument('--randomize', action=argparse.BooleanOptionalAction, default=None,
-                        help='domain randomisation: random light/colours + sensor noise per image')
+                        help='domain randomisation: lights, colours, surfaces, distractors, sensor effects')
     parser.add_argument('--noise-std', type=float,
                         help='sensor noise std, grey levels, with --randomize (config: noise_std)')
     parser.add_argument('--frame', choices=sorted(FRAMES),
