@@ -21,6 +21,7 @@ def plot_scenarios(results, out_dir):
         fig = Figure(figsize=(12, 4.5), layout='constrained')
         ax_err, ax_steps = fig.subplots(1, 2, gridspec_kw={'width_ratios': [3, 1]})
         width = 0.8 / len(methods)
+        labels = []
         for m, method in enumerate(methods):
             mine = [r for r in rows if r.method == method]
             err = np.abs(to_display_units([r.final_true_error for r in mine]))
@@ -39,15 +40,16 @@ def plot_scenarios(results, out_dir):
             ax_steps.scatter(np.full(len(values), m) + np.linspace(-0.2, 0.2, len(values)),
                              values, s=10, color=f'C{m}')
             ax_steps.set_ylabel(what)
-            ax_steps.text(m, 0, f'{converged}/{len(mine)}', ha='center', va='bottom', fontsize=8)
+            labels.append(f'{method}\n{converged}/{len(mine)} reached')
         ax_err.set_xticks(np.arange(len(DOF_NAMES)),
                           [f'{n} ({u})' for n, u in zip(DOF_NAMES, DISPLAY_UNITS)])
         ax_err.set_yscale('symlog', linthresh=0.1)
+        ax_err.set_ylim(bottom=0.0)
         ax_err.set_ylabel('final |TRUE error| relative to the part')
         ax_err.legend(fontsize=8)
         ax_err.grid(alpha=0.3)
-        ax_steps.set_xticks(range(len(methods)), methods)
-        ax_steps.set_title('reached / trials at the bottom', fontsize=8)
+        ax_steps.set_xticks(range(len(methods)), labels)
+        ax_steps.set_xlim(-0.5, len(methods) - 0.5)
         ax_steps.grid(alpha=0.3)
         fig.suptitle(f'scenario {scenario}: {len(rows)} trials')
         path = Path(out_dir) / f'scenario_{scenario}.png'
