@@ -29,6 +29,9 @@
     # camera_optical_frame (any reference frame), or base_link with base_link estimates.
     command_frame: camera_optical_frame
     delay_compensation: true   # predict the pose forward from the image stamp
+    # After a refused jump, this many agreeing estimates of the still arm become the new reference
+    # (0 = never: use 0 with an estimator that cannot mark garbage invalid, e.g. base-frame models).
+    reanchor_after: 3
     watchdog_rate: 20.0        # Hz of wall time (>= 2 / input_timeout)
     hardware_id: mh5           # hardware_id of the diagnostics status
     # false: the arm moves only after `ros2 service call /servo_controller/enable std_srvs/srv/SetBool "{data: true}"`.

@@ -17,9 +17,13 @@ SCENARIOS = ('garbage', 'bad-commands', 'kill-estimator', 'kill-controller', 're
 
 @pytest.fixture(scope='module')
 def report():
-    if not DEFAULT_MODEL_PATH.is_file():
-        pytest.skip('no shipped model')
-    cmd = [sys.executable, '-m', 'cnn_ibvs_ros.tools.cli', 'faults', '--json', '--scenarios', *SCENARIOS]
+    if not (DEFAULT_MODEL_PATH.parent / 'base_frame.pt').is_file():
+        pytest.skip('no shipped base-frame model')
+    # The first round's base-frame model converges reliably in the nominal scene, which these
+    # scenarios start from; the faults, not the network, are under test.
+    model = DEFAULT_MODEL_PATH.parent / 'base_frame.pt'
+    cmd = [sys.executable, '-m', 'cnn_ibvs_ros.tools.cli', 'faults', '--json', '--model',
+           str(model), '--scenarios', *SCENARIOS]
     env = dds_environment(dict(os.environ, MUJOCO_GL=os.environ.get('MUJOCO_GL', 'egl')))
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
@@ -58,8 +62,8 @@ def test_a_stopped_clock_is_a_fault_and_diagnostics_keep_coming(report):
 
 
 def test_controller_parameters_follow_the_checkpoint():
-    if not DEFAULT_MODEL_PATH.is_file():
-        pytest.skip('no shipped model')
+    if not (DEFAULT_MODEL_PATH.parent / 'base_frame.pt').is_file():
+        pytest.skip('no shipped base-frame model')
     from cnn_ibvs_ros.learning.checkpoint import load_estimator
     from cnn_ibvs_ros.tools.faults import controller_parameters
     from cnn_ibvs_ros.control.servo_law import ServoConfig

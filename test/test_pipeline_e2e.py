@@ -31,7 +31,7 @@ def test_collect_train_evaluate(tmp_path, capsys):
         history = list(csv.DictReader(f))
     assert len(history) == 12
     losses = [float(row['train_loss']) for row in history]
-    assert losses[-1] < 0.3 * losses[0], losses
+    assert losses[-1] < 0.75 * losses[0], losses   # pose + validity + garbage frames: it falls
     assert model.with_name('model.loss.png').stat().st_size > 0
 
     estimator = load_estimator(model, device='cpu')

@@ -385,3 +385,15 @@ def test_without_compensation_two_frames_of_delay_overshoot():
     history, out = _simulate_loop(2, compensate=False)
     overshoot = np.max(-history * np.sign(history[0]), axis=0) / np.abs(history[0])
     assert np.all(overshoot > 0.1), overshoot
+
+
+def test_reanchoring_can_be_switched_off_and_is_bounded():
+    ctrl = make(jump_tolerance=(0.005, 0.005, 0.005, 0.05), gains=(10.0, 10.0, 10.0, 10.0),
+                reanchor_after=0)
+    feed(ctrl, 0.0, offset(0.01))
+    feed(ctrl, 0.03, offset(0.01))
+    states = {feed(ctrl, 0.06 + 0.03 * k, offset(0.03)).state for k in range(6)}
+    assert states == {ServoState.UNTRUSTED}            # constant garbage never becomes the reference
+    for bad in (1, 11, True):
+        with pytest.raises(ValueError, match='reanchor_after'):
+            ServoConfig(reanchor_after=bad)

@@ -30,8 +30,8 @@ time once that clock has not advanced for ``input_timeout``:
 * ``untrusted``   -- the trust gate refuses the latest estimate: marked invalid, in another
   frame than the goal, outside the trusted range, older than the one before (out of order), or
   a jump from the last trusted estimate larger than the commanded motion explains.  Recovers by
-  itself when trusted estimates return, or when 3 estimates of the still arm agree (a new
-  reference, as two do after enable); convergence is counted afresh.
+  itself when trusted estimates return, or when ``reanchor_after`` estimates of the still arm
+  agree (a new reference, as two do after enable); convergence is counted afresh.
 * ``fault``       -- latched: input lost, goal gone, the clock or the image stamps jumped back
   (image stamps by more than ``input_timeout``), or the estimate source restarted, after motion
   was commanded.  Stays until :meth:`set_enabled`.
@@ -62,8 +62,7 @@ MAX_INPUT_TIMEOUT = 1.0      # s; longer switches the input watchdog off in prac
 MAX_JUMP_TOLERANCE = (0.05, 0.05, 0.05, math.radians(30.0))   # wider switches the gate off
 COMMAND_FRAMES = (CAMERA_FRAME, BASE_FRAME)
 CONFIRM_CANDIDATES = 5       # estimates kept while waiting for two that agree (after enable)
-REANCHOR_AGREEING = 3        # after a refused jump, this many agreeing estimates of the still
-                             # arm become the new reference (as two do after enable)
+MAX_REANCHOR = 10            # reanchor_after above this is as good as off
 CONFIRMING = 'enabled, waiting for two current pose estimates that agree'
 
 
@@ -124,6 +123,10 @@ class ServoConfig:
         reference frame); rz is compared wrapped, min <= -pi and max >= pi = any heading.
     reference_frame: the frame estimates and goal must be in ('' = any, as long as they agree).
     command_frame: ``camera_optical_frame`` or ``base_link`` (needs reference_frame base_link).
+    reanchor_after: after a refused jump, this many agreeing estimates of the still arm become
+        the new reference (as two do after enable); 0 = never (a jump then holds the arm until
+        estimates return near the old reference or until re-enable).  Use 0 with an estimator
+        that cannot mark garbage invalid: such frames can agree with each other.
     delay_compensation: predict the pose forward from the image stamp with the commands sent
         since (see the module docstring).
 
@@ -150,6 +153,7 @@ class ServoConfig:
     reference_frame: str = 'part'
     command_frame: str = CAMERA_FRAME
     delay_compensation: bool = True
+    reanchor_after: int = 3
 
     def __post_init__(self):
         """Normalise the vectors to float tuples; ValueError naming the field on a bad value."""
@@ -184,6 +188,11 @@ class ServoConfig:
         if any(lo >= hi for lo, hi in zip(self.trusted_min, self.trusted_max)):
             raise ValueError(f'trusted_min must be below trusted_max on every axis, got '
                              f'{list(self.trusted_min)} and {list(self.trusted_max)}')
+        again = self.reanchor_after
+        if isinstance(again, bool) or int(again) != again or not (again == 0 or 2 <= again <= MAX_REANCHOR):
+            raise ValueError(f'reanchor_after must be 0 (off) or an integer 2..{MAX_REANCHOR}, '
+                             f'got {again!r}')
+        object.__setattr__(self, 'reanchor_after', int(again))
         if self.command_frame not in COMMAND_FRAMES:
             raise ValueError(f"command_frame must be one of {', '.join(COMMAND_FRAMES)}, "
                              f'got {self.command_frame!r}')
@@ -459,23 +468,26 @@ class ServoController:
                 return ''
             return (f'estimate jumped {format_error(deviation)} from the last trusted one '
                     f'beyond the commanded motion (allowed {format_error(allowed)}); waiting '
-                    f'for estimates near it, or {REANCHOR_AGREEING} agreeing ones of the still '
-                    f'arm')
+                    f'for estimates near it' + (f', or {self.config.reanchor_after} agreeing ones '
+                                                f'of the still arm' if self.config.reanchor_after
+                                                else ', or re-enable'))
         return ''
 
     def _reanchor(self, pose):
-        """After refused jumps: True once REANCHOR_AGREEING consecutive estimates, taken while
+        """After refused jumps: True once ``reanchor_after`` consecutive estimates, taken while
         no motion was commanded, agree within jump_tolerance (a new reference, as after enable).
 
         A noisy estimator's jump stops the arm for a few frames instead of for good; a single
         outlier or estimates that keep changing never become the reference.
         """
+        if not self.config.reanchor_after:
+            return False
         tolerance = np.array(self.config.jump_tolerance)
         if not self._stopped or (self._jumped and not np.all(
                 np.abs(pose_error(pose, self._jumped[-1])) <= tolerance)):
             self._jumped = []
         self._jumped.append(pose)
-        if len(self._jumped) >= REANCHOR_AGREEING:
+        if len(self._jumped) >= self.config.reanchor_after:
             self._jumped = []
             return True
         return False

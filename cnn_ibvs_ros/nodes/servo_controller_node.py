@@ -46,7 +46,8 @@ LATEST_ESTIMATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFF
                                  durability=DurabilityPolicy.VOLATILE)
 CONFIG_FIELDS = ('gains', 'max_speed', 'tolerances', 'converge_cycles', 'hysteresis',
                  'input_timeout', 'estimate_rate', 'jump_tolerance', 'trusted_min',
-                 'trusted_max', 'reference_frame', 'command_frame', 'delay_compensation')
+                 'trusted_max', 'reference_frame', 'command_frame', 'delay_compensation',
+                 'reanchor_after')
 DIAGNOSTIC_LEVELS = {
     ServoState.DISABLED: DiagnosticStatus.OK,
     ServoState.IDLE: DiagnosticStatus.OK,
@@ -96,6 +97,9 @@ def _parameter_table():
          'frame of cmd_twist: camera_optical_frame, or base_link with base_link estimates'),
         ('delay_compensation', cfg.delay_compensation,
          'predict the pose forward from the image stamp with the commands sent since'),
+        ('reanchor_after', cfg.reanchor_after,
+         'after a refused jump, this many agreeing estimates of the still arm become the new '
+         'reference; 0 = never (for estimators that cannot mark garbage invalid); 0 or 2..10'),
         ('watchdog_rate', 20.0, 'rate (Hz of wall time, 2 / input_timeout .. 1000) of the '
          'input watchdog'),
         ('hardware_id', 'mh5', 'hardware_id of the diagnostics status (the arm it drives)'),

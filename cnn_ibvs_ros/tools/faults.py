@@ -76,8 +76,9 @@ def controller_parameters(model=''):
         high.append(hi + margin)
     if high[3] - low[3] >= 2 * math.pi:
         low[3], high[3] = -math.pi, math.pi
+    # Only the part-relative models mark garbage invalid: re-anchoring after a jump is safe there.
     return {'reference_frame': estimator.reference_frame, 'trusted_min': low,
-            'trusted_max': high}
+            'trusted_max': high, 'reanchor_after': 3 if estimator.reference_frame == 'part' else 0}
 
 
 class FaultDriver(LoopClient):
