@@ -26,7 +26,7 @@ $(STAMP): requirements.txt requirements-ros.txt requirements-dev.txt setup.py se
 	touch $@
 
 # The scenario suite's headline: every scenario, the CNN and the classical baseline, 2 trials each.
-DEMO_ARGS ?= --scenario all --methods cnn,orb --trials 2
+DEMO_ARGS ?= --scenario all --methods cnn,orb --trials 2 --timeout 10
 
 demo: $(STAMP)
 	$(ROS_ENV) $(VENV)/bin/cnn_ibvs demo $(DEMO_ARGS)
