@@ -230,12 +230,12 @@ class PoseEstimator:
             raise ValueError(f'estimate takes one (H, W, 3) image, got shape {image.shape}')
         poses, validity = self.predict_with_validity(image)
         pose, confidence = poses[0], float(validity[0])
-        reason = ''
+        reason, outside = '', self.outside_trained_range(pose)
         if confidence < self.min_confidence:
             reason = (f'part not (fully) in view: confidence {confidence:.2f} < '
                       f'{self.min_confidence:.2f}')
-        elif self.outside_trained_range(pose):
-            reason = f'pose outside the trained range in {", ".join(self.outside_trained_range(pose))}'
+        elif outside:
+            reason = f'pose outside the trained range in {", ".join(outside)}'
         return Estimate(pose, not reason, confidence, self.reference_frame, self.variances, reason)
 
     estimate_goal = estimate

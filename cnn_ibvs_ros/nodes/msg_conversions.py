@@ -89,13 +89,7 @@ def estimate_to_pose_cov_stamped(estimate, stamp=None):
 
     msg = PoseWithCovarianceStamped()
     _header(msg, stamp, estimate.frame)
-    x, y, z, rz = (float(v) for v in _four(estimate.pose, 'pose'))
-    msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = x, y, z
-    q = msg.pose.pose.orientation
-    if np.isfinite(rz):
-        q.x, q.y, q.z, q.w = yaw_to_quaternion(rz)
-    else:
-        q.x, q.y, q.z, q.w = 0.0, 0.0, float('nan'), float('nan')
+    msg.pose.pose = pose4_to_pose_stamped(estimate.pose).pose
     covariance = [0.0] * 36
     for index, value in zip(COVARIANCE_DIAGONAL, estimate.covariance_diagonal()):
         covariance[index] = float(value)
@@ -107,16 +101,25 @@ def pose_cov_stamped_to_estimate(msg):
     """(pose (4,), valid, variances (4,)) of a PoseWithCovarianceStamped estimate.
 
     ``valid`` is False when any of the x, y, z, yaw variances is not finite or the pose has a
-    NaN; a zero quaternion also reads as invalid (pose all NaN).
+    NaN; a zero quaternion also reads as invalid (yaw NaN).
     """
-    pose = msg.pose.pose
-    p, q = pose.position, pose.orientation
-    quat = np.array([q.x, q.y, q.z, q.w], dtype=float)
-    norm = np.linalg.norm(quat)
-    if not np.isfinite(norm) or norm == 0.0:
+    try:
+        vec = pose_stamped_to_pose4(msg.pose)
+    except ValueError:   # zero quaternion
+        p = msg.pose.pose.position
         vec = np.array([p.x, p.y, p.z, np.nan])
-    else:
-        vec = np.array([p.x, p.y, p.z, wrap_angle(quaternion_to_yaw(*(quat / norm)))])
     variances = np.array([msg.pose.covariance[i] for i in COVARIANCE_DIAGONAL], dtype=float)
     valid = bool(np.all(np.isfinite(vec)) and np.all(np.isfinite(variances)))
     return vec, valid, variances
+
+
+def frame_transform_to_msg(transform, stamp, message_type):
+    """A geometry_msgs/TransformStamped (``message_type``) of a tf_frames.FrameTransform."""
+    msg = message_type()
+    msg.header.stamp = stamp
+    msg.header.frame_id = transform.parent
+    msg.child_frame_id = transform.child
+    t, r = msg.transform.translation, msg.transform.rotation
+    t.x, t.y, t.z = transform.translation
+    r.x, r.y, r.z, r.w = transform.rotation
+    return msg

@@ -25,7 +25,7 @@ import rclpy.clock
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
@@ -38,7 +38,8 @@ from cnn_ibvs_ros.simulation.tf_frames import estimated_part_transform
 from cnn_ibvs_ros.core.frame_gaps import FrameGapDetector
 from cnn_ibvs_ros.nodes.image_conversion import (ImageConversionError, WarningThrottle, image_msg_to_rgb,
                                            load_image_file)
-from cnn_ibvs_ros.nodes.msg_conversions import estimate_to_pose_cov_stamped, pose4_to_pose_stamped
+from cnn_ibvs_ros.nodes.msg_conversions import (estimate_to_pose_cov_stamped, frame_transform_to_msg,
+                                                pose4_to_pose_stamped)
 
 DEVICE_PATTERN = re.compile(r'auto|cpu|cuda(:\d+)?')
 DEVICE_CHOICES = 'auto, cpu, cuda, cuda:N'
@@ -370,20 +371,14 @@ class PoseEstimatorNode(Node):
                                    'on /tf (see docs/tf_and_description.md)')
             return None
         self._tf_message = TFMessage
+        self._part_frame = self.get_parameter('part_frame').value   # read-only
         return self.create_publisher(TFMessage, '/tf', 10)
 
     def _publish_part_tf(self, pose, header):
         """<camera frame> -> part_frame from a part-relative estimate, at the image's stamp."""
-        from geometry_msgs.msg import TransformStamped
-        frame = estimated_part_transform(pose, header.frame_id or CAMERA_FRAME,
-                                         self.get_parameter('part_frame').value)
-        msg = TransformStamped()
-        msg.header.stamp = header.stamp
-        msg.header.frame_id, msg.child_frame_id = frame.parent, frame.child
-        t, r = msg.transform.translation, msg.transform.rotation
-        t.x, t.y, t.z = frame.translation
-        r.x, r.y, r.z, r.w = frame.rotation
-        self._tf_pub.publish(self._tf_message(transforms=[msg]))
+        frame = estimated_part_transform(pose, header.frame_id or CAMERA_FRAME, self._part_frame)
+        self._tf_pub.publish(self._tf_message(
+            transforms=[frame_transform_to_msg(frame, header.stamp, TransformStamped)]))
 
     def _switch_method(self, method):
         """Worker: make ``method`` the estimator; the goal is cleared (it was another's)."""

@@ -19,6 +19,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
+from cnn_ibvs_ros.nodes.msg_conversions import frame_transform_to_msg
 from cnn_ibvs_ros.simulation.tf_frames import PART_TRUTH_FRAME, RobotTransforms, part_transform
 from cnn_ibvs_ros.simulation.urdf_kinematics import UrdfModel, urdf_path
 
@@ -34,17 +35,6 @@ PARAMETERS = {
     'part_truth_frame': (PART_TRUTH_FRAME, "TF frame of the part's true pose in base_link, "
                                            "on /tf with every frame; '' = not published"),
 }
-
-
-def _transform_msg(transform, stamp, message_type):
-    msg = message_type()
-    msg.header.stamp = stamp
-    msg.header.frame_id = transform.parent
-    msg.child_frame_id = transform.child
-    t, r = msg.transform.translation, msg.transform.rotation
-    t.x, t.y, t.z = transform.translation
-    r.x, r.y, r.z, r.w = transform.rotation
-    return msg
 
 
 class SimTf:
@@ -97,7 +87,7 @@ class SimTf:
         tf_message, transform_stamped = self._types
         if not self._static_sent:
             self._static_pub.publish(tf_message(transforms=[
-                _transform_msg(t, stamp, transform_stamped) for t in self.robot.static()]))
+                frame_transform_to_msg(t, stamp, transform_stamped) for t in self.robot.static()]))
             self._static_sent = True
         frames = self.robot.moving(sim.joint_names, sim.joint_positions()) if self._arm else []
         if self._part_frame and getattr(sim, 'part_present', True):
@@ -106,4 +96,4 @@ class SimTf:
                                          child=self._part_frame))
         if frames:
             self._tf_pub.publish(tf_message(transforms=[
-                _transform_msg(t, stamp, transform_stamped) for t in frames]))
+                frame_transform_to_msg(t, stamp, transform_stamped) for t in frames]))

@@ -35,7 +35,7 @@ from cnn_ibvs_ros.nodes.msg_conversions import (pose4_to_pose_stamped, pose_stam
                                           twist_stamped_to_twist4)
 from cnn_ibvs_ros.core.pose import pose_error, to_display_units
 from cnn_ibvs_ros.tools.processes import NodeGroup
-from cnn_ibvs_ros.simulation.sim import (MH5Sim, SimConfig, part_relative_pose, pose_from_part_relative)
+from cnn_ibvs_ros.simulation.sim import SimConfig, part_relative_pose, pose_from_part_relative
 from cnn_ibvs_ros.control.trials import (SCENARIO_HELP, SCENARIOS, TrialRanges, TrialResult, clip_start,
                                  draw_scenario_trials, format_table, results_json)
 
@@ -304,11 +304,6 @@ def add_arguments(parser):
                              f'(default {math.degrees(defaults.start_rz):g})')
 
 
-def _nominal_part():
-    sim = MH5Sim(SimConfig(), render=False)
-    return sim.block_xy_yaw
-
-
 def run(args):
     """Run the demo; exit status 0 when every trial converged."""
     if args.trials < 1:
@@ -327,7 +322,7 @@ def _run(args):
     scenarios = list(dict.fromkeys(n for names in (args.scenario or [['nominal']]) for n in names))
     ranges = TrialRanges(start_xy=args.offset_xy, start_z=args.offset_z,
                          start_rz=math.radians(args.offset_rz_deg))
-    part = _nominal_part()
+    part = SimConfig().block_xy_yaw
     plan = [(trial, method) for scenario in scenarios
             for trial in draw_scenario_trials(scenario, args.trials, args.seed, part, ranges)
             for method in args.methods]
