@@ -7,6 +7,11 @@
   anything larger falls back to fragmented best-effort UDP and most frames never arrive.  This
   profile gives shared memory a 64 MB segment and keeps UDPv4 for other hosts.
 
+  A participant that dies without saying goodbye (SIGKILL, a crash, a pulled cable) is
+  dropped by its peers when its lease runs out: 20 s by default, 4 s here (announced every
+  1 s), so a restarted node's peers forget the dead one, its shared-memory segment and its
+  port within seconds (docs/safety.md, "Restarts").
+
   Used through FASTRTPS_DEFAULT_PROFILES_FILE (the Makefile, cnn_ibvs_ros.tools.processes and
   launch/servo.launch.py set it); set it in the environment of your own camera driver too.
 -->
@@ -30,6 +35,12 @@
           <transport_id>cnn_ibvs_udp</transport_id>
         </userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
+        <builtin>
+          <discovery_config>
+            <leaseDuration><sec>4</sec></leaseDuration>
+            <leaseAnnouncement><sec>1</sec></leaseAnnouncement>
+          </discovery_config>
+        </builtin>
       </rtps>
     </participant>
   </profiles>

@@ -44,3 +44,12 @@ def test_a_1280x720_stream_at_30_hz_arrives_with_the_profile():
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
     figures = json.loads(result.stdout.splitlines()[-1])
     assert figures['received'] >= 57, figures
+
+
+def test_a_dead_participant_is_dropped_within_seconds():
+    """A SIGKILLed node's peers forget it after the lease (4 s here, Fast DDS's default 20 s)."""
+    root = ET.parse(ROOT / 'config' / PROFILE_FILE).getroot()
+    discovery = root.find('.//f:participant/f:rtps/f:builtin/f:discovery_config', NS)
+    lease = int(discovery.find('f:leaseDuration/f:sec', NS).text)
+    announce = int(discovery.find('f:leaseAnnouncement/f:sec', NS).text)
+    assert 0 < announce < lease <= 5

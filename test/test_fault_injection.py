@@ -75,3 +75,14 @@ def test_controller_parameters_follow_the_checkpoint():
         low, high = estimator.pose_ranges[name]
         assert params['trusted_min'][i] < low < high < params['trusted_max'][i]
     ServoConfig(**params)                       # a valid controller configuration
+
+
+def test_memory_is_split_into_private_and_shared_memory():
+    """The soak's figure of a leak is private memory; DDS shared-memory pages are apart."""
+    import os
+    from cnn_ibvs_ros.tools.faults import memory_mb
+
+    mine = memory_mb(os.getpid())
+    assert set(mine) == {'rss', 'private', 'shared_memory'}
+    assert 0 < mine['private'] <= mine['rss'] and mine['shared_memory'] <= mine['rss']
+    assert memory_mb(2**22 + 1) is None             # above Linux's pid_max: no such process

@@ -418,3 +418,6 @@ def test_diagnostics_report_missing_frames_and_the_latest_validity(make_harness,
     assert 'invalid' in status.message
     values = dict((v.key, v.value) for v in status.values)
     assert int(values['invalid frames']) >= 6 and values['method'] == 'cnn'
+    for stage in ('queue', 'decode', 'inference', 'publish', 'total'):   # where the time goes
+        p50, p99 = (float(v) for v in values[f'{stage} ms p50/p99'].split('/'))
+        assert 0.0 <= p50 <= p99

@@ -1,4 +1,6 @@
-"""Latency statistics shared by the ``bench-*`` commands."""
+"""Latency statistics shared by the ``bench-*`` commands and the nodes' diagnostics."""
+import collections
+import threading
 import time
 
 import numpy as np
@@ -23,3 +25,46 @@ def time_calls(fn, runs, warmup=5):
         fn()
         times.append(1e3 * (time.perf_counter() - start))
     return latency_stats(times)
+
+
+class StageTimes:
+    """Per-stage durations (ms) of the last ``window`` frames, for diagnostics and benchmarks.
+
+    ``start()`` opens a frame; ``mark(stage)`` closes the stage that ran since the previous
+    mark (or since ``start()``, or since ``since``, a ``time.perf_counter()`` value, for a stage
+    that began before the frame was taken up, such as the wait in a queue); ``record`` adds a
+    duration measured elsewhere.  One thread marks; any thread may read the summary.
+    """
+
+    def __init__(self, stages, window=1800):
+        self.stages = tuple(stages)
+        self._times = {stage: collections.deque(maxlen=int(window)) for stage in self.stages}
+        self._last = None
+        self._lock = threading.Lock()
+
+    def start(self, since=None):
+        self._last = time.perf_counter() if since is None else since
+
+    def mark(self, stage):
+        now = time.perf_counter()
+        self.record(stage, 1e3 * (now - self._last))
+        self._last = now
+
+    def record(self, stage, ms):
+        with self._lock:
+            self._times[stage].append(float(ms))
+
+    def summary(self):
+        """``{stage: latency_stats}`` over the window."""
+        with self._lock:
+            copies = {stage: list(times) for stage, times in self._times.items()}
+        return {stage: latency_stats(times) for stage, times in copies.items()}
+
+    def key_values(self):
+        """``[(key, text)]`` of each stage's p50 / p99, for a DiagnosticStatus."""
+        pairs = []
+        for stage, stats in self.summary().items():
+            if stats['samples']:
+                pairs.append((f'{stage} ms p50/p99',
+                              f"{stats['p50_ms']:.2f}/{stats['p99_ms']:.2f}"))
+        return pairs

@@ -18,6 +18,7 @@ runs torch and publishes.  A frame arriving while the worker is busy replaces th
 import math
 import re
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 import rclpy.clock
@@ -36,6 +37,7 @@ from cnn_ibvs_ros.learning.classical import ClassicalEstimator
 from cnn_ibvs_ros.core.estimate import CAMERA_FRAME, PART_FRAME
 from cnn_ibvs_ros.simulation.tf_frames import estimated_part_transform
 from cnn_ibvs_ros.core.frame_gaps import FrameGapDetector
+from cnn_ibvs_ros.core.timing import StageTimes
 from cnn_ibvs_ros.nodes.image_conversion import (ImageConversionError, WarningThrottle, image_msg_to_rgb,
                                            load_image_file)
 from cnn_ibvs_ros.nodes.msg_conversions import (estimate_to_pose_cov_stamped, frame_transform_to_msg,
@@ -87,7 +89,8 @@ class PoseEstimatorNode(Node):
         self._lock = threading.Lock()
         self._stopping = False
         self._latest = None          # newest camera frame (for ~/capture_goal)
-        self._pending = None         # newest frame not yet taken by the worker
+        self._pending = None         # (newest frame not yet taken by the worker, its arrival)
+        self._stages = StageTimes(('queue', 'decode', 'inference', 'publish', 'total'))
         self._counts = {'processed': 0, 'invalid': 0, 'skipped': 0, 'bad': 0}
         self._goal_pose = None       # cached goal estimate, None = no goal
         self._goal_generation = 0    # bumped by every goal change, so stale jobs don't publish
@@ -207,7 +210,7 @@ class PoseEstimatorNode(Node):
             if self._stopping:
                 return
             replaced = self._pending is not None
-            self._pending = msg
+            self._pending = (msg, time.perf_counter())
         if replaced:  # the worker will pick up this newer frame instead
             skipped = self._count('skipped')
             self.get_logger().debug(f'{skipped} frames skipped so far (worker busy)',
@@ -223,13 +226,15 @@ class PoseEstimatorNode(Node):
     def _process_pending(self):
         """Worker: decode the newest frame, estimate its pose, publish it."""
         with self._lock:
-            msg, self._pending = self._pending, None
+            (msg, arrival), self._pending = self._pending, None
             missing = self._gaps.update(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
         if missing and self._throttle.ready('gap'):
             self.get_logger().warn(f'{missing} camera frame(s) missing before the one stamped '
                                    f'{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} '
                                    f'({self._gaps.missing} so far; see docs/safety.md on the '
                                    f'DDS profile)')
+        self._stages.start(since=arrival)
+        self._stages.mark('queue')
         try:
             image = image_msg_to_rgb(msg)
         except ImageConversionError as exc:
@@ -238,15 +243,19 @@ class PoseEstimatorNode(Node):
                 self.get_logger().warn(f'skipping camera frame: {exc} ({bad} bad frames so far)')
             return
         try:
+            self._stages.mark('decode')
             estimate = self._estimator.estimate(image)
         except Exception as exc:  # keep the worker alive whatever torch throws
             if self._throttle.ready('inference'):
                 self.get_logger().error(f'inference failed: {exc!r}')
             return
+        self._stages.mark('inference')
         self._last_estimate = estimate
         self._current_pub.publish(estimate_to_pose_cov_stamped(estimate, msg.header.stamp))
         if self._tf_pub is not None and estimate.valid and estimate.frame == PART_FRAME:
             self._publish_part_tf(estimate.pose, msg.header)
+        self._stages.mark('publish')
+        self._stages.record('total', 1e3 * (time.perf_counter() - arrival))
         self._count('processed' if estimate.valid else 'invalid')
         if not estimate.valid and self._throttle.ready('invalid'):
             self.get_logger().warn(f'invalid estimate: {estimate.reason}')
@@ -354,6 +363,7 @@ class PoseEstimatorNode(Node):
                            value='' if estimate is None else f'{estimate.confidence:.3f}'),
                   KeyValue(key='missing frames', value=str(missing))]
         values += [KeyValue(key=f'{key} frames', value=str(n)) for key, n in counts.items()]
+        values += [KeyValue(key=key, value=text) for key, text in self._stages.key_values()]
         status = DiagnosticStatus(level=level, name=f'{self.get_fully_qualified_name()}: estimator',
                                   message=message, hardware_id='camera', values=values)
         array = DiagnosticArray(status=[status])

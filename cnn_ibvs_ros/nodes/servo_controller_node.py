@@ -36,6 +36,7 @@ from cnn_ibvs_ros.nodes.node_main import run_node
 from cnn_ibvs_ros.nodes.msg_conversions import (pose_cov_stamped_to_estimate, pose_stamped_to_pose4,
                                           twist4_to_twist_stamped)
 from cnn_ibvs_ros.core.pose import DOF_NAMES
+from cnn_ibvs_ros.core.timing import StageTimes
 from cnn_ibvs_ros.control.servo_law import (MAX_FRAME_GAIN, MAX_INPUT_TIMEOUT, MAX_JUMP_TOLERANCE,
                                     MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED, Sample, ServoConfig,
                                     ServoController, ServoState, format_pose)
@@ -153,6 +154,7 @@ class ServoControllerNode(Node):
         self._gaps = 0
         self._estimate_frame = ''
         self._warnings = WarningThrottle(WARN_PERIOD)
+        self._stages = StageTimes(('estimate to command',))
 
         self._cmd_pub = self.create_publisher(TwistStamped, 'cmd_twist', 1)
         self._error_pub = self.create_publisher(TwistStamped, 'servo/error', 10)
@@ -198,6 +200,7 @@ class ServoControllerNode(Node):
             self.get_logger().warn(text)
 
     def _on_current(self, msg, info):
+        self._stages.start()
         seq = info.get('publication_sequence_number') if isinstance(info, dict) else None
         if seq is not None:
             if self._last_seq is not None and seq <= self._last_seq:
@@ -220,6 +223,7 @@ class ServoControllerNode(Node):
             self._throttled('bad estimate', f'ignoring pose_estimate/current: {exc}')
             return
         self._handle(out, estimate_stamp=msg.header.stamp)
+        self._stages.mark('estimate to command')
 
     def _on_goal(self, msg):
         try:
@@ -253,11 +257,11 @@ class ServoControllerNode(Node):
     def _handle(self, out, estimate_stamp=None):
         """Publish what ``out`` calls for: command, error, converged and diagnostics on change."""
         changed = out.state is not self._last.state
+        if out.command is not None:     # the command first: the arm waits for it
+            self._publish_command(out.command)
         if estimate_stamp is not None and out.error is not None:
             self._error_pub.publish(
                 twist4_to_twist_stamped(out.error, estimate_stamp, self._estimate_frame))
-        if out.command is not None:
-            self._publish_command(out.command)
         if out.converged != self._last.converged:
             self._converged_pub.publish(Bool(data=out.converged))
         previous, self._last = self._last, out
@@ -285,6 +289,7 @@ class ServoControllerNode(Node):
                   KeyValue(key='estimate gaps', value=str(self._gaps))]
         values += [KeyValue(key=f"e_{dof} ({'rad' if dof == 'rz' else 'm'})", value=err)
                    for dof, err in zip(DOF_NAMES, errors)]
+        values += [KeyValue(key=key, value=text) for key, text in self._stages.key_values()]
         status = DiagnosticStatus(
             level=DIAGNOSTIC_LEVELS[out.state],
             name=f'{self.get_fully_qualified_name()}: servo',

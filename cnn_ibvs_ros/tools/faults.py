@@ -223,17 +223,23 @@ def _stamp(seconds):
     return Time(sec=sec, nanosec=ns)
 
 
-def _rss_mb(pid):
+def memory_mb(pid):
+    """``{'rss', 'private', 'shared_memory'}`` in MB from /proc/<pid>/status, or None if gone.
+
+    ``private`` is RssAnon (heap, Python objects: where a leak grows); ``shared_memory`` is
+    RssShmem, the pages of DDS shared-memory segments (this process's and its peers') it has
+    touched, bounded by the profile's segment size per live participant.
+    """
+    fields = {'VmRSS:': 'rss', 'RssAnon:': 'private', 'RssShmem:': 'shared_memory'}
     try:
-        for line in Path(f'/proc/{pid}/status').read_text().splitlines():
-            if line.startswith('VmRSS:'):
-                return int(line.split()[1]) / 1024.0
+        lines = Path(f'/proc/{pid}/status').read_text().splitlines()
     except OSError:
-        pass
-    return None
+        return None
+    values = {fields[line.split()[0]]: int(line.split()[1]) / 1024.0
+              for line in lines if line.split() and line.split()[0] in fields}
+    return values if len(values) == len(fields) else None
 
 
-# -- scenarios ---------------------------------------------------------------------------
 def scenario_garbage(driver, nodes):
     driver.prepare(np.zeros(4))
     driver.converge()
@@ -492,7 +498,7 @@ def soak(driver, nodes, minutes, seed=0, log=print):
                      for k in driver.commands if k in driver.images]
         windows.append((time.monotonic(), latencies))
         for name, proc in nodes.processes.items():
-            rss[name].append((proc.process.pid, _rss_mb(proc.process.pid)))
+            rss[name].append((proc.process.pid, memory_mb(proc.process.pid)))
         cycles += 1
     nodes.check_alive()
     first = [v for t, lat in windows if t - windows[0][0] < 60.0 for v in lat]
@@ -504,9 +510,12 @@ def soak(driver, nodes, minutes, seed=0, log=print):
             continue
         pid = max(set(pids), key=pids.count)
         values = [mb for p, mb in samples if p == pid and mb is not None]
-        memory[name] = {'first_mb': round(values[0], 1), 'last_mb': round(values[-1], 1),
-                        'growth_pct': round(100.0 * (values[-1] / values[0] - 1.0), 1),
-                        'samples': len(values)}
+        memory[name] = {'samples': len(values)}
+        for kind in ('rss', 'private', 'shared_memory'):
+            first, last = values[0][kind], values[-1][kind]
+            memory[name][kind] = {'first_mb': round(first, 1), 'last_mb': round(last, 1),
+                                  'growth_pct': round(100.0 * (last / first - 1.0), 1)
+                                  if first else None}
     return {'minutes': minutes, 'cycles': cycles, 'not_converged': failures,
             'crashes': 0, 'memory': memory,
             'latency_first_minute': latency_stats(first),
