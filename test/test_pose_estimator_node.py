@@ -421,3 +421,16 @@ def test_diagnostics_report_missing_frames_and_the_latest_validity(make_harness,
     for stage in ('queue', 'decode', 'inference', 'publish', 'total'):   # where the time goes
         p50, p99 = (float(v) for v in values[f'{stage} ms p50/p99'].split('/'))
         assert 0.0 <= p50 <= p99
+
+
+def test_orb_is_refused_while_the_cnn_sees_no_part_unless_the_check_is_off(make_harness,
+                                                                           blind_model_path):
+    textured = np.random.default_rng(0).integers(0, 256, (360, 480, 3), dtype=np.uint8)
+    for check in (True, False):
+        h = make_harness(model=blind_model_path, method='orb', orb_part_check=check)
+        h.estimate_for(rgb_to_image_msg(textured, stamp(1)))   # the latest frame: ORB matches it
+        response = h.trigger('capture_goal')
+        assert response.success is not check, response.message
+        if check:
+            assert 'part not (fully) in view' in response.message
+            assert h.node.goal_pose is None

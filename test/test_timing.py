@@ -29,3 +29,11 @@ def test_the_window_keeps_only_the_last_frames_and_key_values_skip_empty_stages(
 def test_an_unknown_stage_is_an_error():
     with pytest.raises(KeyError):
         StageTimes(('a',)).record('b', 1.0)
+
+
+def test_calls_can_be_spaced_like_camera_frames():
+    from cnn_ibvs_ros.core.timing import time_calls
+    start = time.perf_counter()
+    stats = time_calls(lambda: None, runs=5, warmup=0, period=0.02)
+    assert stats['samples'] == 5 and stats['max_ms'] < 20.0
+    assert time.perf_counter() - start >= 5 * 0.02 - 1e-3

@@ -15,8 +15,12 @@ def latency_stats(values_ms):
             'max_ms': float(v.max()), 'mean_ms': float(v.mean()), 'samples': int(v.size)}
 
 
-def time_calls(fn, runs, warmup=5):
-    """Call ``fn`` ``warmup`` times untimed, then ``runs`` times; :func:`latency_stats` of those."""
+def time_calls(fn, runs, warmup=5, period=0.0):
+    """Call ``fn`` ``warmup`` times untimed, then ``runs`` times; :func:`latency_stats` of those.
+
+    ``period`` (s) > 0 starts the calls that far apart, as a camera's frames arrive (the CPU
+    idles in between), instead of back to back.
+    """
     for _ in range(warmup):
         fn()
     times = []
@@ -24,6 +28,8 @@ def time_calls(fn, runs, warmup=5):
         start = time.perf_counter()
         fn()
         times.append(1e3 * (time.perf_counter() - start))
+        if period > 0:
+            time.sleep(max(0.0, start + period - time.perf_counter()))
     return latency_stats(times)
 
 

@@ -34,6 +34,7 @@ from std_srvs.srv import Trigger
 from cnn_ibvs_ros.nodes.node_main import run_node
 from cnn_ibvs_ros.learning.checkpoint import CheckpointError, load_estimator
 from cnn_ibvs_ros.learning.classical import ClassicalEstimator
+from cnn_ibvs_ros.learning.part_gate import PartGatedEstimator
 from cnn_ibvs_ros.core.estimate import CAMERA_FRAME, PART_FRAME
 from cnn_ibvs_ros.simulation.tf_frames import estimated_part_transform
 from cnn_ibvs_ros.core.frame_gaps import FrameGapDetector
@@ -113,8 +114,15 @@ class PoseEstimatorNode(Node):
         self.get_logger().info(
             f'model loaded on {cnn.device}, input size {cnn.input_size}, '
             f"estimates in frame '{cnn.reference_frame}'")
-        self._estimators = {'cnn': cnn, 'orb': ClassicalEstimator(
-            goal_depth=self.get_parameter('orb_goal_depth').value)}
+        orb = ClassicalEstimator(goal_depth=self.get_parameter('orb_goal_depth').value)
+        if self.get_parameter('orb_part_check').value:
+            if cnn.reference_frame == PART_FRAME:
+                orb = PartGatedEstimator(orb, cnn)
+            else:
+                self.get_logger().warn(
+                    f"orb_part_check: the model's frame is '{cnn.reference_frame}', it has no "
+                    'part-in-view output: method orb runs unchecked')
+        self._estimators = {'cnn': cnn, 'orb': orb}
         self._estimator = self._estimators[self.get_parameter('method').value]
         self._frame_id = self._estimator.reference_frame
 
@@ -166,6 +174,11 @@ class PoseEstimatorNode(Node):
             "TF frame of the estimated part: every valid part-relative estimate is sent on /tf "
             "as <image frame_id> -> part_frame at the image's stamp; '' = no TF",
             string, read_only=True))
+        self.declare_parameter('orb_part_check', True, desc(
+            "method orb: also run the CNN's part-in-view output on every image and refuse "
+            'the ORB estimate when it says the part is not (fully) in view (ORB alone matches '
+            'the platform and servos to where the goal was taught in the world, part or not)',
+            ParameterType.PARAMETER_BOOL, read_only=True))
         self.declare_parameter('orb_goal_depth', 0.31, desc(
             'method orb: distance (m) from the goal camera to the platform plane; scales the '
             'translation estimates', ParameterType.PARAMETER_DOUBLE, constraints='in (0.05, 2]'))

@@ -7,7 +7,8 @@ warm-up, per-image latency at batch 1 of
 - ``predict``: ``PoseEstimator.predict_one`` on a 480x360 uint8 camera image (resize,
   normalise, network, denormalise: what the pose estimator node pays per frame),
 
-as p50 / p99 over ``--runs`` runs, and the training throughput (images/s) of the preset's
+as p50 / p99 over ``--runs`` runs (back to back, or ``--period-ms`` apart as a camera's
+frames come, with the CPU idle in between), and the training throughput (images/s) of the preset's
 recipe (``training.train_step``: preprocess, forward, backward, optimizer step).
 """
 import json
@@ -28,7 +29,7 @@ BENCH_RANGES = {'x': (0.35, 0.45), 'y': (-0.05, 0.05), 'z': (0.29, 0.48), 'rz': 
 CAMERA_SHAPE = (360, 480, 3)
 
 
-def bench_preset(preset, device, runs=100, warmup=10, train_iters=5, seed=0):
+def bench_preset(preset, device, runs=100, warmup=10, train_iters=5, seed=0, period=0.0):
     """Latency and throughput figures of one preset (see the module docstring)."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -46,8 +47,9 @@ def bench_preset(preset, device, runs=100, warmup=10, train_iters=5, seed=0):
 
     result = {'preset': preset, 'input_size': list(network.input_size),
               'parameters': sum(p.numel() for p in network.parameters()),
-              'net': time_calls(net_only, runs, warmup),
-              'predict': time_calls(lambda: estimator.predict_one(camera_image), runs, warmup)}
+              'net': time_calls(net_only, runs, warmup, period),
+              'predict': time_calls(lambda: estimator.predict_one(camera_image), runs, warmup,
+                                    period)}
 
     recipe = RECIPES[preset]
     batch = recipe['batch_size']
@@ -69,7 +71,7 @@ def _p50_p99(timing):
     return f'{timing["p50_ms"]:.2f} / {timing["p99_ms"]:.2f}'
 
 
-def format_table(results, threads):
+def format_table(results, threads, period=0.0):
     """Side-by-side text table of :func:`bench_preset` results."""
     rows = [('input (W x H)', lambda r: '{}x{}'.format(*r['input_size'])),
             ('parameters (M)', lambda r: f'{r["parameters"] / 1e6:.2f}'),
@@ -78,7 +80,8 @@ def format_table(results, threads):
             ('train (images/s)', lambda r: f'{r["train"]["images_per_s"]:.1f} '
                                            f'(batch {r["train"]["batch_size"]})')]
     width = 28
-    lines = [f'batch-1 latency and training throughput, {threads} torch thread(s)',
+    spacing = f'calls {1e3 * period:g} ms apart' if period > 0 else 'calls back to back'
+    lines = [f'batch-1 latency ({spacing}) and training throughput, {threads} torch thread(s)',
              f'{"":<{width}}' + ''.join(f'{r["preset"]:>22}' for r in results)]
     for label, cell in rows:
         lines.append(f'{label:<{width}}' + ''.join(f'{cell(r):>22}' for r in results))
@@ -98,6 +101,9 @@ def add_arguments(parser):
                         help='untimed runs first (default: %(default)s)')
     parser.add_argument('--train-iters', type=int, default=5,
                         help='timed training steps per preset (default: %(default)s)')
+    parser.add_argument('--period-ms', type=float, default=0.0,
+                        help='start the timed calls this far apart, as camera frames '
+                             '(33.3 = 30 Hz); 0 = back to back (default)')
     add_torch_arguments(parser, device='cpu')
     parser.add_argument('--json', action='store_true', help='print the figures as JSON')
 
@@ -108,12 +114,17 @@ def run(args):
     except ValueError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 1
-    results = [bench_preset(p, device, args.runs, args.warmup, args.train_iters)
+    if args.period_ms < 0:
+        print(f'error: --period-ms must be >= 0, got {args.period_ms:g}', file=sys.stderr)
+        return 1
+    period = args.period_ms / 1e3
+    results = [bench_preset(p, device, args.runs, args.warmup, args.train_iters, period=period)
                for p in args.presets]
     threads = torch.get_num_threads()
     if args.json:
-        report = {'device': str(device), 'threads': threads, 'results': results}
+        report = {'device': str(device), 'threads': threads, 'period_ms': args.period_ms,
+                  'results': results}
         print(json.dumps(report, indent=2))
     else:
-        print(format_table(results, threads))
+        print(format_table(results, threads, period))
     return 0
