@@ -22,9 +22,19 @@ def test_collect_train_evaluate(tmp_path, capsys):
                      '--width', '96', '--height', '72', '--workers', '1']) == 0
     data = Dataset(data_dir)
     assert len(data) == 24 and data.frame == 'part' and not data.valid.all()
+    more, other_camera = tmp_path / 'more', tmp_path / 'other_camera'
+    assert cli.main(['collect', '--out', str(more), '--samples', '6', '--seed', '3',
+                     '--width', '96', '--height', '72', '--workers', '1']) == 0
+    assert cli.main(['collect', '--out', str(other_camera), '--samples', '2', '--seed', '4',
+                     '--width', '80', '--height', '60', '--workers', '1']) == 0
+    capsys.readouterr()
+    assert cli.main(['train', '--dataset', str(data_dir), str(other_camera), '--epochs', '1',
+                     '--out', str(tmp_path / 'refused.pt')]) == 1
+    assert 'differ in their camera intrinsics' in capsys.readouterr().err
 
-    assert cli.main(['train', '--dataset', str(data_dir), '--out', str(model), '--epochs', '12',
-                     '--batch-size', '5', '--val', '4', '--threads', '1', '--device', 'cpu']) == 0
+    assert cli.main(['train', '--dataset', str(data_dir), str(more), '--out', str(model),
+                     '--epochs', '12', '--batch-size', '5', '--val', '4', '--threads', '1',
+                     '--device', 'cpu', '--no-geometric']) == 0   # 26 images: let it fit them
     out = capsys.readouterr().out
     assert 'best epoch' in out and 'rz' in out and 'false accepts' in out
     with open(model.with_name('model.history.csv')) as f:
@@ -37,6 +47,8 @@ def test_collect_train_evaluate(tmp_path, capsys):
     estimator = load_estimator(model, device='cpu')
     meta = estimator.metadata['metadata']
     assert meta['dataset']['fingerprint'] == Dataset(data_dir).fingerprint
+    assert [d['samples'] for d in meta['datasets']] == [24, 6]
+    assert meta['dataset']['samples_used'] == 30 and meta['training']['geometric'] is False
     assert meta['dataset']['spec']['seed'] == 1 and meta['intrinsics']['width'] == 96
     assert set(meta['metrics']['val_mae']) == {'x', 'y', 'z', 'rz'}
     assert meta['frame'] == 'part' and estimator.reference_frame == 'part'
@@ -86,5 +98,6 @@ def test_training_under_torchrun_with_two_cpu_processes(tmp_path):
     assert result.stdout.count('best epoch') == 1
     estimator = load_estimator(model, device='cpu')
     assert estimator.metadata['metadata']['training']['processes'] == 2
+    assert estimator.metadata['metadata']['training']['geometric'] is True   # part data: on
     with open(model.with_name('model.history.csv')) as f:
         assert len(list(csv.DictReader(f))) == 2

@@ -19,10 +19,14 @@ recipes:
   a momentum; 0.9 (AlexNet's and Caffe's usual value) is used, ``--momentum 0`` gives plain SGD.
 - ``default``: AdamW (lr 3e-3 peak, weight decay 1e-4) with a OneCycle schedule, batch 32.
   ``--augment`` adds photometric jitter that leaves labels unchanged (brightness, contrast,
-  colour gain, pixel noise; nothing geometric, since a shift or rotation of the image changes
-  the pose).  It is off by default: on clean simulator images, augmentation together with
+  colour gain, pixel noise).  It is off by default: on clean simulator images, augmentation together with
   dropout 0.1 left the validation MAE about 1.7x higher after the same 8 epochs.  Use it with
   ``collect --randomize`` datasets or for images that differ from the renders.
+
+Part datasets also get geometric augmentation (``--geometric``, on by default for them):
+half turns and zoom-ins of the images with the exact poses they imply
+(:mod:`cnn_ibvs_ros.learning.geometric_augment`), so the network sees every scene at more
+headings and standoffs.  ``--dataset`` takes several directories, trained on as one.
 
 Next to the checkpoint ``<out>`` it writes ``<out stem>.history.csv`` (per-epoch loss, validation
 MAE per DOF in mm / deg, learning rate, time) and ``<out stem>.loss.png``.
@@ -43,6 +47,8 @@ from cnn_ibvs_ros.learning.checkpoint import (PoseEstimator, add_torch_arguments
                                      resolve_device, save_checkpoint)
 from cnn_ibvs_ros.learning.dataset import Dataset, DatasetError
 from cnn_ibvs_ros.learning.dataset_collect import synthetic_garbage
+from cnn_ibvs_ros.learning.geometric_augment import (half_turn_images, half_turn_poses,
+                                                      zoom_factors, zoom_poses, zoomed_images)
 from cnn_ibvs_ros.learning.evaluation import (UNITS, error_stats, format_mae, predict_in_batches,
                                      validity_stats)
 from cnn_ibvs_ros.learning.network import (PRESETS, VALIDITY_OUTPUT, TwoStreamNet, build_network,
@@ -54,7 +60,8 @@ RECIPES = {
     'paper': {'optimizer': 'sgd', 'lr': 5e-4, 'momentum': 0.9, 'weight_decay': 1e-3,
               'batch_size': 20, 'epochs': 100, 'schedule': 'constant', 'augment': False},
     'default': {'optimizer': 'adamw', 'lr': 3e-3, 'momentum': 0.9, 'weight_decay': 1e-4,
-                'batch_size': 32, 'epochs': 100, 'schedule': 'onecycle', 'augment': False},
+                'batch_size': 32, 'epochs': 100, 'schedule': 'onecycle', 'augment': False,
+                'geometric': False},
 }
 VAL_FRACTION = 0.05
 VALIDITY_WEIGHT = 0.05   # weight of the validity cross-entropy against the pose MSE
@@ -77,6 +84,35 @@ def augment(batch, generator):
     noise = torch.randn(batch.shape, generator=generator, device='cpu').to(batch.device)
     batch.add_(noise.mul_(uniform(0.0, 0.06, shape)))                     # sensor noise
     return batch
+
+
+def geometric_batch(model, idx, images, zoomed, poses, zoomed_poses, rng):
+    """A batch where each image is, with odds 1/2 each, zoomed in and half turned
+    (:mod:`cnn_ibvs_ros.learning.geometric_augment`); returns (images, encoded targets)."""
+    zoom = rng.random(len(idx)) < 0.5
+    turn = rng.random(len(idx)) < 0.5
+    batch = np.where(zoom[:, None, None, None], zoomed[idx], images[idx])
+    batch[turn] = half_turn_images(batch[turn])
+    batch_poses = np.where(zoom[:, None], zoomed_poses[idx], poses[idx])
+    batch_poses[turn] = half_turn_poses(batch_poses[turn])
+    return batch, torch.as_tensor(model.encode(batch_poses), dtype=torch.float32)
+
+
+def open_datasets(dirs):
+    """The datasets at ``dirs`` (one path or several), checked to share frame, ranges and camera."""
+    dirs = [dirs] if isinstance(dirs, (str, os.PathLike)) else list(dirs)
+    if not dirs:
+        raise ValueError('no dataset given')
+    datasets = [Dataset(d) for d in dirs]
+    first = datasets[0]
+    for other in datasets[1:]:
+        for what, get in (('label frame', lambda d: d.frame),
+                          ('pose ranges', lambda d: d.pose_ranges),
+                          ('camera intrinsics', lambda d: d.metadata['intrinsics'])):
+            if get(other) != get(first):
+                raise ValueError(f'{other.directory} and {first.directory} differ in their '
+                                 f'{what}: {get(other)} vs {get(first)}')
+    return datasets
 
 
 def make_optimizer(params, recipe, steps_per_epoch):
@@ -227,17 +263,22 @@ def train(dataset_dir, out, preset='default', samples=None, val=None, seed=0, de
     unknown = set(recipe_overrides) - set(recipe)
     if unknown:
         raise ValueError(f'unknown training option(s) {sorted(unknown)}')
-    data = Dataset(dataset_dir)
+    datasets = open_datasets(dataset_dir)
+    data = datasets[0]
     head = 'part' if data.frame == 'part' else 'pose'
     if head == 'part':
         recipe['augment'] = True   # part datasets are randomised: jitter them further
+        recipe['geometric'] = True
     recipe.update({k: v for k, v in recipe_overrides.items() if v is not None})
     garbage = GARBAGE_FRACTION if garbage is None else float(garbage)
     if not 0.0 <= garbage < 1.0:
         raise ValueError(f'--garbage must be in [0, 1), got {garbage}')
-    count = len(data) if samples is None else int(samples)
-    if not 2 <= count <= len(data):
-        raise ValueError(f'--samples must be in 2..{len(data)} (the dataset size), got {count}')
+    total = sum(len(d) for d in datasets)
+    count = total if samples is None else int(samples)
+    if not 2 <= count <= total:
+        raise ValueError(f'--samples must be in 2..{total} (the dataset size), got {count}')
+    if recipe['geometric'] and head != 'part':
+        raise ValueError('--geometric needs a part dataset (collect --frame part)')
     val_count = max(1, round(VAL_FRACTION * count)) if val is None else int(val)
     if not 1 <= val_count < count:
         raise ValueError(f'--val must be in 1..{count - 1}, got {val_count}')
@@ -246,14 +287,25 @@ def train(dataset_dir, out, preset='default', samples=None, val=None, seed=0, de
     torch.manual_seed(seed)
     generator = torch.Generator().manual_seed(seed)
     garbage_rng = np.random.default_rng([seed, dist.rank])
+    geometric_rng = np.random.default_rng([seed, dist.rank, 1])
     progress = progress and dist.main
 
     network = build_network(preset, head=head)
     normalizer = PoseNormalizer(data.pose_ranges)
     model = TwoStreamNet(network, normalizer).to(device)
     stream = dist.wrap(network)
-    images = data.images(resize_images, network.input_size, progress=progress)[:count]
-    poses, valid = data.poses[:count], data.valid[:count]
+    images = np.concatenate([d.images(resize_images, network.input_size, progress=progress)
+                             for d in datasets])[:count]
+    poses = np.concatenate([d.poses for d in datasets])[:count]
+    valid = np.concatenate([d.valid for d in datasets])[:count]
+    zoomed = zoomed_poses = None
+    if recipe['geometric']:
+        factors = [zoom_factors(d.poses, d.valid, d.metadata['intrinsics'],
+                                d.pose_ranges['z'][0], np.random.default_rng([seed, k]))
+                   for k, d in enumerate(datasets)]
+        zoomed = np.concatenate([zoomed_images(d, f, resize_images, network.input_size, progress)
+                                 for d, f in zip(datasets, factors)])[:count]
+        zoomed_poses = zoom_poses(poses, np.concatenate(factors)[:count])
     targets = torch.as_tensor(model.encode(poses), dtype=torch.float32)
     valid_t = torch.as_tensor(valid, dtype=torch.float32)
     train_idx, val_idx = split_indices(count, val_count, seed)
@@ -281,6 +333,9 @@ def train(dataset_dir, out, preset='default', samples=None, val=None, seed=0, de
                           desc=f'epoch {epoch}', unit='batch', disable=not progress):
             idx = order[first:first + batch_size]
             batch_images, batch_targets, batch_valid = images[idx], targets[idx], valid_t[idx]
+            if zoomed is not None:
+                batch_images, batch_targets = geometric_batch(
+                    model, idx, images, zoomed, poses, zoomed_poses, geometric_rng)
             if n_garbage:
                 batch_images = np.concatenate(
                     [batch_images, synthetic_garbage(n_garbage, network.input_size, garbage_rng)])
@@ -303,7 +358,8 @@ def train(dataset_dir, out, preset='default', samples=None, val=None, seed=0, de
                 best = {'epoch': epoch, 'val_loss': val_loss, 'val_stats': stats,
                         'validity': checks}
                 save_checkpoint(out, network, normalizer, _checkpoint_metadata(
-                    data, count, val_count, seed, recipe, device, best, train_loss, dist.world))
+                    datasets, count, val_count, seed, recipe, device, best, train_loss,
+                    dist.world))
             write_history(history_path, history)
             bar.set_postfix_str(f'loss {train_loss:.2e} val {val_loss:.2e} | {format_mae(stats)}')
         dist.barrier()
@@ -322,8 +378,9 @@ def train(dataset_dir, out, preset='default', samples=None, val=None, seed=0, de
             'val_samples': val_count, 'epochs': recipe['epochs'], 'processes': dist.world}
 
 
-def _checkpoint_metadata(data, count, val_count, seed, recipe, device, best, train_loss,
+def _checkpoint_metadata(datasets, count, val_count, seed, recipe, device, best, train_loss,
                          processes=1):
+    data = datasets[0]
     meta = data.metadata
     return {
         'frame': data.frame,
@@ -332,6 +389,8 @@ def _checkpoint_metadata(data, count, val_count, seed, recipe, device, best, tra
         'intrinsics': meta['intrinsics'],
         'dataset': {'path': str(data.directory), 'fingerprint': data.fingerprint,
                     'spec': meta['spec'], 'samples_used': count, 'val_samples': val_count},
+        'datasets': [{'path': str(d.directory), 'fingerprint': d.fingerprint, 'samples': len(d)}
+                     for d in datasets],
         'training': dict(recipe, seed=seed, device=str(device), threads=torch.get_num_threads(),
                          processes=processes),
         'metrics': {'epoch': best['epoch'], 'val_loss': best['val_loss'], 'train_loss': train_loss,
@@ -342,7 +401,9 @@ def _checkpoint_metadata(data, count, val_count, seed, recipe, device, best, tra
 
 
 def add_arguments(parser):
-    parser.add_argument('--dataset', required=True, type=Path, help='dataset directory (collect)')
+    parser.add_argument('--dataset', required=True, type=Path, nargs='+',
+                        help='dataset directory (collect); several are trained on as one (same '
+                             'label frame, pose ranges and camera)')
     parser.add_argument('--out', type=Path, default=None,
                         help='checkpoint to write (default: runs/<preset>/model.pt)')
     parser.add_argument('--preset', choices=sorted(PRESETS), default='default',
@@ -361,6 +422,9 @@ def add_arguments(parser):
     parser.add_argument('--augment', action=argparse.BooleanOptionalAction, default=None,
                         help='label-preserving photometric augmentation (default: on for part '
                              'datasets, off for base datasets)')
+    parser.add_argument('--geometric', action=argparse.BooleanOptionalAction, default=None,
+                        help='half turns and zoom-ins of the images with the poses they imply '
+                             '(default: on for part datasets; needs one)')
     parser.add_argument('--garbage', type=float,
                         help=f'share of synthetic garbage frames per batch, part datasets '
                              f'(default {GARBAGE_FRACTION})')
@@ -379,7 +443,7 @@ def run(args):
                        epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                        weight_decay=args.weight_decay, momentum=args.momentum,
                        optimizer=args.optimizer, schedule=args.schedule, augment=args.augment,
-                       garbage=args.garbage)
+                       geometric=args.geometric, garbage=args.garbage)
     except (ValueError, DatasetError) as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 1
