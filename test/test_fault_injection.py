@@ -86,3 +86,24 @@ def test_memory_is_split_into_private_and_shared_memory():
     assert set(mine) == {'rss', 'private', 'shared_memory'}
     assert 0 < mine['private'] <= mine['rss'] and mine['shared_memory'] <= mine['rss']
     assert memory_mb(2**22 + 1) is None             # above Linux's pid_max: no such process
+
+
+def test_the_soak_summary_takes_each_nodes_longest_lived_process():
+    from cnn_ibvs_ros.tools.faults import soak_summary
+
+    def mb(rss, private, shared):
+        return {'rss': rss, 'private': private, 'shared_memory': shared}
+
+    windows = [(0.0, [10.0, 12.0]), (30.0, [11.0]), (100.0, [20.0, 30.0])]
+    samples = {'pose_estimator': [(1, mb(100, 50, 10)), (2, mb(90, 40, 5)), (2, None),
+                                  (2, mb(99, 44, 5))],
+               'servo_controller': [(3, mb(100, 40, 20)), (3, mb(120, 40, 40)),
+                                    (3, mb(130, 42, 48))]}
+    summary = soak_summary(windows, samples)
+    estimator = summary['memory']['pose_estimator']
+    assert estimator['samples'] == 2 and estimator['private'] == {
+        'first_mb': 40.0, 'last_mb': 44.0, 'growth_pct': 10.0}
+    controller = summary['memory']['servo_controller']
+    assert controller['rss']['growth_pct'] == 30.0 and controller['private']['growth_pct'] == 5.0
+    assert summary['latency_first_minute']['samples'] == 3
+    assert summary['latency_last_minute']['p50_ms'] == 25.0

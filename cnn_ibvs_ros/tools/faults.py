@@ -501,10 +501,19 @@ def soak(driver, nodes, minutes, seed=0, log=print):
             rss[name].append((proc.process.pid, memory_mb(proc.process.pid)))
         cycles += 1
     nodes.check_alive()
-    first = [v for t, lat in windows if t - windows[0][0] < 60.0 for v in lat]
-    last = [v for t, lat in windows if windows[-1][0] - t < 60.0 for v in lat]
+    return dict({'minutes': minutes, 'cycles': cycles, 'not_converged': failures, 'crashes': 0},
+                **soak_summary(windows, rss))
+
+
+def soak_summary(windows, samples_by_node):
+    """Memory growth and latency of a soak.
+
+    ``windows``: [(monotonic time, [image -> command ms, ...])] a cycle each;
+    ``samples_by_node``: {node: [(pid, :func:`memory_mb` or None)]} a cycle each.  Memory is
+    that of each node's longest-lived process, first against last sample, per kind.
+    """
     memory = {}
-    for name, samples in rss.items():       # the longest-lived process of each node
+    for name, samples in samples_by_node.items():
         pids = [pid for pid, mb in samples if mb is not None]
         if not pids:
             continue
@@ -512,14 +521,16 @@ def soak(driver, nodes, minutes, seed=0, log=print):
         values = [mb for p, mb in samples if p == pid and mb is not None]
         memory[name] = {'samples': len(values)}
         for kind in ('rss', 'private', 'shared_memory'):
-            first, last = values[0][kind], values[-1][kind]
-            memory[name][kind] = {'first_mb': round(first, 1), 'last_mb': round(last, 1),
-                                  'growth_pct': round(100.0 * (last / first - 1.0), 1)
-                                  if first else None}
-    return {'minutes': minutes, 'cycles': cycles, 'not_converged': failures,
-            'crashes': 0, 'memory': memory,
-            'latency_first_minute': latency_stats(first),
-            'latency_last_minute': latency_stats(last)}
+            before, after = values[0][kind], values[-1][kind]
+            memory[name][kind] = {'first_mb': round(before, 1), 'last_mb': round(after, 1),
+                                  'growth_pct': round(100.0 * (after / before - 1.0), 1)
+                                  if before else None}
+    start, end = (windows[0][0], windows[-1][0]) if windows else (0.0, 0.0)
+    return {'memory': memory,
+            'latency_first_minute': latency_stats(
+                [v for t, lat in windows if t - start < 60.0 for v in lat]),
+            'latency_last_minute': latency_stats(
+                [v for t, lat in windows if end - t < 60.0 for v in lat])}
 
 
 # -- command line ------------------------------------------------------------------------
