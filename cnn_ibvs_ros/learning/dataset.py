@@ -168,6 +168,30 @@ def read_metadata(path):
     return metadata
 
 
+def cached_array(path, shape, build):
+    """The uint8 array of ``shape`` cached at ``path``, or ``build()`` saved there first.
+
+    An unreadable or mis-shaped cache is rebuilt; the write is atomic, and skipped where the
+    folder is read-only (the array is still returned).
+    """
+    if path.is_file():
+        try:
+            array = np.load(path)
+            if array.shape == tuple(shape) and array.dtype == np.uint8:
+                return array
+        except (OSError, ValueError):
+            pass   # unreadable cache: rebuild it below
+    array = build()
+    try:
+        path.parent.mkdir(exist_ok=True)
+        tmp = path.with_name(path.stem + '.tmp.npy')
+        np.save(tmp, array)
+        os.replace(tmp, path)
+    except OSError:
+        pass   # read-only dataset: work without a cache
+    return array
+
+
 class Dataset:
     """A complete dataset directory, opened for reading.
 
@@ -228,31 +252,20 @@ class Dataset:
         ``cache/<W>x<H>.npy`` so later runs skip decoding the PNGs.
         """
         from tqdm import tqdm
-        cache = None
-        if size is not None:
-            cache = self.directory / CACHE_DIR / f'{size[0]}x{size[1]}.npy'
-            if cache.is_file():
-                try:
-                    array = np.load(cache)
-                    if array.shape == (len(self), size[1], size[0], 3) and array.dtype == np.uint8:
-                        return array
-                except (OSError, ValueError):
-                    pass   # unreadable cache: rebuild it below
-        out = None
-        for i in tqdm(range(len(self)), desc=f'read {self.directory.name}', unit='img',
-                      disable=not progress, leave=False):
-            image = self.image(i)
-            if resize is not None:
-                image = resize(image, size)[0]
-            if out is None:
-                out = np.empty((len(self),) + image.shape, np.uint8)
-            out[i] = image
-        if cache is not None:
-            try:
-                cache.parent.mkdir(exist_ok=True)
-                tmp = cache.with_name(cache.stem + '.tmp.npy')
-                np.save(tmp, out)
-                os.replace(tmp, cache)
-            except OSError:
-                pass   # read-only dataset: work without a cache
-        return out
+
+        def decode():
+            out = None
+            for i in tqdm(range(len(self)), desc=f'read {self.directory.name}', unit='img',
+                          disable=not progress, leave=False):
+                image = self.image(i)
+                if resize is not None:
+                    image = resize(image, size)[0]
+                if out is None:
+                    out = np.empty((len(self),) + image.shape, np.uint8)
+                out[i] = image
+            return out
+
+        if size is None:
+            return decode()
+        return cached_array(self.directory / CACHE_DIR / f'{size[0]}x{size[1]}.npy',
+                            (len(self), size[1], size[0], 3), decode)

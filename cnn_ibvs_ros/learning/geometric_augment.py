@@ -16,12 +16,12 @@ validity included: a part-less or cut-part negative stays one when zoomed in.
 """
 import hashlib
 import math
-import os
 
 import cv2
 import numpy as np
 
 from cnn_ibvs_ros.core.pose import wrap_angle
+from cnn_ibvs_ros.learning.dataset import CACHE_DIR, cached_array
 from cnn_ibvs_ros.simulation.sim import BLOCK_HEIGHT, PART_CORNERS
 
 MAX_ZOOM = 1.15
@@ -95,24 +95,14 @@ def zoomed_images(data, factors, resize, size, progress=True):
     ``size``; cached in the dataset's ``cache/`` under a name of the factors' hash."""
     from tqdm import tqdm
     key = hashlib.sha256(np.asarray(factors, np.float64).tobytes()).hexdigest()[:16]
-    cache = data.directory / 'cache' / f'{size[0]}x{size[1]}_zoom_{key}.npy'
-    if cache.is_file():
-        try:
-            array = np.load(cache)
-            if array.shape == (len(data), size[1], size[0], 3):
-                return array
-        except (OSError, ValueError):
-            pass
     intrinsics = data.metadata['intrinsics']
-    out = np.empty((len(data), size[1], size[0], 3), np.uint8)
-    for i in tqdm(range(len(data)), desc=f'zoom {data.directory.name}', unit='img',
-                  disable=not progress, leave=False):
-        out[i] = resize(zoom_image(data.image(i), float(factors[i]), intrinsics), size)[0]
-    try:
-        cache.parent.mkdir(exist_ok=True)
-        tmp = cache.with_name(cache.stem + '.tmp.npy')
-        np.save(tmp, out)
-        os.replace(tmp, cache)
-    except OSError:
-        pass   # read-only dataset: work without a cache
-    return out
+
+    def build():
+        out = np.empty((len(data), size[1], size[0], 3), np.uint8)
+        for i in tqdm(range(len(data)), desc=f'zoom {data.directory.name}', unit='img',
+                      disable=not progress, leave=False):
+            out[i] = resize(zoom_image(data.image(i), float(factors[i]), intrinsics), size)[0]
+        return out
+
+    return cached_array(data.directory / CACHE_DIR / f'{size[0]}x{size[1]}_zoom_{key}.npy',
+                        (len(data), size[1], size[0], 3), build)
