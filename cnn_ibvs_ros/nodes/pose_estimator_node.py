@@ -255,8 +255,8 @@ class PoseEstimatorNode(Node):
             if self._throttle.ready(exc.kind):
                 self.get_logger().warn(f'skipping camera frame: {exc} ({bad} bad frames so far)')
             return
+        self._stages.mark('decode')
         try:
-            self._stages.mark('decode')
             estimate = self._estimator.estimate(image)
         except Exception as exc:  # keep the worker alive whatever torch throws
             if self._throttle.ready('inference'):
