@@ -66,6 +66,7 @@ def test_collect_train_evaluate(tmp_path, capsys):
         stats = report['stats'][name]
         assert 0 <= stats['median'] <= stats['max'] and np.isfinite(stats['mae'])
         assert stats['p95'] <= stats['max'] + 1e-9
+    assert 0 <= report['stats']['rz']['flips'] <= 8
     assert plot.stat().st_size > 0
 
     # The same figures from the stored dataset, as a table.

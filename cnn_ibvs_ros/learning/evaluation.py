@@ -29,12 +29,18 @@ DEFAULT_SAMPLES = 500
 DEFAULT_GARBAGE = 200
 
 
+FLIP_DEG = 90.0   # an Rz error beyond this is an end-for-end flip of the part's heading
+
+
 def error_stats(predicted, true):
-    """Per-DOF absolute error statistics in mm / deg: {dof: {mae, median, p95, max}}."""
+    """Per-DOF absolute error statistics in mm / deg: {dof: {mae, median, p95, max}}; rz also
+    counts its end-for-end ``flips`` (error > 90 deg)."""
     err = np.abs(to_display_units(pose_error(predicted, true)))
-    return {name: {'mae': float(err[:, i].mean()), 'median': float(np.median(err[:, i])),
-                   'p95': float(np.percentile(err[:, i], 95)), 'max': float(err[:, i].max())}
-            for i, name in enumerate(DOF_NAMES)}
+    stats = {name: {'mae': float(err[:, i].mean()), 'median': float(np.median(err[:, i])),
+                    'p95': float(np.percentile(err[:, i], 95)), 'max': float(err[:, i].max())}
+             for i, name in enumerate(DOF_NAMES)}
+    stats['rz']['flips'] = int((err[:, DOF_NAMES.index('rz')] > FLIP_DEG).sum())
+    return stats
 
 
 def format_mae(stats):
@@ -127,6 +133,8 @@ def format_table(stats):
         s = stats[name]
         lines.append(f'{name:<4}{s["mae"]:>9.3f}{s["median"]:>9.3f}{s["p95"]:>9.3f}'
                      f'{s["max"]:>9.3f}{PAPER_MAE[name]:>11.2f}  {UNITS[name]}')
+    lines.append(f'rz end-for-end flips (error > {FLIP_DEG:g} deg): {stats["rz"]["flips"]} of '
+                 f'the images')
     return '\n'.join(lines)
 
 
