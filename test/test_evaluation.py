@@ -13,4 +13,4 @@ def test_errors_in_mm_and_degrees_and_end_for_end_flips_counted():
     stats = error_stats(predicted, true)
     assert stats['x']['max'] == 1.0 and stats['y']['mae'] == 0.5 and stats['z']['median'] == 0.0
     assert stats['rz']['max'] == 179.0 and stats['rz']['flips'] == 2     # 179 and 100 deg
-    assert 'flips (error > 90 deg): 2' in format_table(stats)
+    assert 'flips (error > 90 deg): 2 of 4 images' in format_table(stats)

@@ -40,6 +40,7 @@ def error_stats(predicted, true):
                     'p95': float(np.percentile(err[:, i], 95)), 'max': float(err[:, i].max())}
              for i, name in enumerate(DOF_NAMES)}
     stats['rz']['flips'] = int((err[:, DOF_NAMES.index('rz')] > FLIP_DEG).sum())
+    stats['rz']['samples'] = len(err)
     return stats
 
 
@@ -134,7 +135,7 @@ def format_table(stats):
         lines.append(f'{name:<4}{s["mae"]:>9.3f}{s["median"]:>9.3f}{s["p95"]:>9.3f}'
                      f'{s["max"]:>9.3f}{PAPER_MAE[name]:>11.2f}  {UNITS[name]}')
     lines.append(f'rz end-for-end flips (error > {FLIP_DEG:g} deg): {stats["rz"]["flips"]} of '
-                 f'the images')
+                 f'{stats["rz"]["samples"]} images')
     return '\n'.join(lines)
 
 
