@@ -23,12 +23,15 @@ class FakeOrb:
 
     def __init__(self, valid=True):
         self.valid = valid
+        self.goals = 0                   # goal images taken (each replaces the one held)
 
     def estimate(self, image):
         return Estimate(np.array([0.01, 0.0, 0.0, 0.1]), self.valid, 0.9, GOAL_CAMERA_FRAME,
                         reason='' if self.valid else 'too few matches (3)')
 
-    estimate_goal = estimate
+    def estimate_goal(self, image):
+        self.goals += 1
+        return self.estimate(image)
 
 
 IMAGE = np.zeros((360, 480, 3), np.uint8)
@@ -40,6 +43,7 @@ def test_a_frame_without_the_part_is_refused_with_the_reason():
         assert not estimate.valid and 'part not (fully) in view' in estimate.reason
         assert estimate.confidence == pytest.approx(0.2)
         assert np.all(np.isinf(estimate.covariance_diagonal()))
+    assert gated.goals == 0            # the refused goal image never replaced the one held
 
 
 def test_with_the_part_in_view_the_estimate_is_the_classical_one():

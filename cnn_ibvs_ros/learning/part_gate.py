@@ -6,9 +6,9 @@ where the goal was taught *in the world*.  :class:`PartGatedEstimator` runs a pa
 CNN's validity head on every image as well and refuses (invalid estimate, with the reason) what
 the CNN says shows no part, or not all of it.
 """
-import dataclasses
+import numpy as np
 
-from cnn_ibvs_ros.core.estimate import PART_FRAME
+from cnn_ibvs_ros.core.estimate import PART_FRAME, Estimate
 
 
 class PartGatedEstimator:
@@ -30,21 +30,21 @@ class PartGatedEstimator:
     def __getattr__(self, name):
         return getattr(self.estimator, name)
 
-    def _gated(self, estimate, image):
-        if not estimate.valid:
-            return estimate
+    def _refusal(self, image):
+        """An invalid estimate when the CNN sees no (whole) part in ``image``, else None."""
         confidence = float(self.part_model.predict_with_validity(image)[1][0])
         threshold = self.part_model.min_confidence
         if confidence >= threshold:
-            return estimate
-        return dataclasses.replace(
-            estimate, valid=False, confidence=min(estimate.confidence, confidence),
-            reason=f'part not (fully) in view (CNN confidence {confidence:.2f} < {threshold:.2f})')
+            return None
+        return Estimate(np.zeros(4), False, confidence, self.estimator.reference_frame,
+                        reason=f'part not (fully) in view (CNN confidence {confidence:.2f} < '
+                               f'{threshold:.2f})')
 
     def estimate(self, image):
-        """The wrapped estimate, made invalid where the CNN sees no (whole) part."""
-        return self._gated(self.estimator.estimate(image), image)
+        """The wrapped estimate, or an invalid one where the CNN sees no (whole) part."""
+        return self._refusal(image) or self.estimator.estimate(image)
 
     def estimate_goal(self, image):
-        """As :meth:`estimate`, for the goal image: a goal without the part is refused."""
-        return self._gated(self.estimator.estimate_goal(image), image)
+        """As :meth:`estimate`, for the goal image.  A goal without the part is refused before
+        the wrapped estimator sees it, so the goal it holds stays the previous one."""
+        return self._refusal(image) or self.estimator.estimate_goal(image)
