@@ -1,7 +1,8 @@
 # Parameters of the pose_estimator node (ros2 run cnn_ibvs_ros pose_estimator --ros-args
-# --params-file config/pose_estimator.yaml).  model_path, device and torch_threads are read
-# once at start-up; goal_image_path can be changed at run time (ros2 param set).  The estimates'
-# frame_id is the model's reference frame: 'part' (part-relative models) or 'base_link'.
+# --params-file config/pose_estimator.yaml).  model_path, device, torch_threads and
+# thread_priority are read once at start-up; goal_image_path can be changed at run time
+# (ros2 param set).  The estimates' frame_id is the model's reference frame: 'part'
+# (part-relative models) or 'base_link'.
 /**/pose_estimator:  # any namespace
   ros__parameters:
     model_path: ''          # checkpoint (.pt); '' = the shipped model cnn_ibvs_ros/learning/models/default.pt
@@ -9,6 +10,8 @@
     torch_threads: 1        # CPU threads for torch on the worker (0 = torch's default: all cores).
                             # 1 is as fast for this small network and leaves the other cores to the
                             # camera driver / simulator; more threads add latency spikes on a busy CPU.
+    thread_priority: 50     # SCHED_FIFO priority of the node's threads under ros2 run (0 = normal
+                            # scheduling); without permission (docs/safety.md) a warning, normal scheduling
     goal_image_path: ''     # PNG/JPEG used as the goal image; '' = no goal until one is given
     min_confidence: 0.5     # estimates whose part-in-view confidence is below this are invalid
     method: cnn             # cnn (the network) | orb (classical baseline: ORB + RANSAC vs the goal image)

@@ -36,3 +36,6 @@
     hardware_id: mh5           # hardware_id of the diagnostics status
     # false: the arm moves only after `ros2 service call /servo_controller/enable std_srvs/srv/SetBool "{data: true}"`.
     start_enabled: false
+    # SCHED_FIFO priority of the node's threads under ros2 run (0 = normal scheduling); without
+    # permission (rtprio limit or CAP_SYS_NICE, docs/safety.md) a warning and normal scheduling.
+    thread_priority: 50

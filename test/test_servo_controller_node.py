@@ -347,6 +347,9 @@ def test_invalid_startup_parameter_raises(ros_context):
     with pytest.raises(ValueError, match='max_speed'):
         ServoControllerNode(context=ros_context, parameter_overrides=[
             Parameter('max_speed', value=[0.1, 0.1, -0.1, 0.6])])
+    with pytest.raises(ValueError, match='thread_priority must be 0'):
+        ServoControllerNode(context=ros_context, parameter_overrides=[
+            Parameter('thread_priority', value=99)])
 
 
 def test_command_is_stamped_with_the_node_clock(harness):

@@ -36,6 +36,7 @@ from cnn_ibvs_ros.nodes.node_main import run_node
 from cnn_ibvs_ros.nodes.msg_conversions import (pose_cov_stamped_to_estimate, pose_stamped_to_pose4,
                                           twist4_to_twist_stamped)
 from cnn_ibvs_ros.core.pose import DOF_NAMES
+from cnn_ibvs_ros.core.realtime import DEFAULT_PRIORITY, MAX_PRIORITY, check_priority
 from cnn_ibvs_ros.core.timing import StageTimes
 from cnn_ibvs_ros.control.servo_law import (MAX_FRAME_GAIN, MAX_INPUT_TIMEOUT, MAX_JUMP_TOLERANCE,
                                     MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED, Sample, ServoConfig,
@@ -62,7 +63,7 @@ DIAGNOSTIC_LEVELS = {
 DIAGNOSTICS_PERIOD = 1.0  # s of wall time, as diagnostic_updater; also on every state change
 WARN_PERIOD = 5.0         # s, throttle of each kind of repeated warning
 GAP_FACTOR = 1.5          # estimate stamps further apart than this many periods: a gap
-READ_ONLY = ('start_enabled',)
+READ_ONLY = ('start_enabled', 'thread_priority')
 
 
 def _parameter_table():
@@ -105,6 +106,9 @@ def _parameter_table():
          'input watchdog'),
         ('hardware_id', 'mh5', 'hardware_id of the diagnostics status (the arm it drives)'),
         ('start_enabled', False, 'servo from start-up without a call to ~/enable (read-only)'),
+        ('thread_priority', DEFAULT_PRIORITY, f"SCHED_FIFO priority (1 .. {MAX_PRIORITY}) of the "
+         "node's threads (callbacks, DDS) under ros2 run; 0 = normal scheduling; refused "
+         'without permission, with a warning (docs/safety.md; read-only)'),
     )
 
 
@@ -124,6 +128,9 @@ def _check_parameters(values):
                 f'got {rate!r}')
     if not values['hardware_id']:
         return 'hardware_id must not be empty'
+    problem = check_priority(values['thread_priority'])
+    if problem:
+        return f'thread_priority {problem}'
     return None
 
 

@@ -34,6 +34,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from cnn_ibvs_ros.tools.faults import controller_parameters
 from cnn_ibvs_ros.tools.loop_client import LoopClient
 from cnn_ibvs_ros.tools.processes import NodeGroup
+from cnn_ibvs_ros.core.realtime import DEFAULT_PRIORITY, MAX_PRIORITY
 from cnn_ibvs_ros.core.timing import latency_stats
 
 
@@ -92,10 +93,15 @@ def latency_figures(arrivals):
     }
 
 
-def measure(duration=60.0, model='', warmup=5.0, log=print):
-    """Run the loop for ``duration`` s after ``warmup`` s; return the figures."""
-    params = {'pose_estimator': {'use_sim_time': True, 'model_path': model},
-              'servo_controller': dict(controller_parameters(model), use_sim_time=True)}
+def measure(duration=60.0, model='', warmup=5.0, log=print, thread_priority=DEFAULT_PRIORITY):
+    """Run the loop for ``duration`` s after ``warmup`` s; return the figures.
+
+    ``thread_priority``: the estimator's and the controller's (0 = normal scheduling).
+    """
+    params = {'pose_estimator': {'use_sim_time': True, 'model_path': model,
+                                 'thread_priority': thread_priority},
+              'servo_controller': dict(controller_parameters(model), use_sim_time=True,
+                                       thread_priority=thread_priority)}
     with NodeGroup(params) as nodes:
         rclpy.init()
         probe = LatencyProbe(check=nodes.check_alive)
@@ -115,11 +121,13 @@ def measure(duration=60.0, model='', warmup=5.0, log=print):
             rclpy.try_shutdown()
     figures = latency_figures(probe.arrivals)
     figures['duration_s'] = duration
+    figures['thread_priority'] = thread_priority
     figures['stages_ms_p50_p99'] = probe.stages
     return figures
 
 
-def measure_camera_size(width, height, duration=20.0, model='', rate=30.0, warmup=3.0):
+def measure_camera_size(width, height, duration=20.0, model='', rate=30.0, warmup=3.0,
+                        thread_priority=DEFAULT_PRIORITY):
     """The estimator alone fed ``width`` x ``height`` frames at ``rate`` Hz; its figures."""
     import cv2
     from cnn_ibvs_ros.nodes.image_conversion import rgb_to_image_msg
@@ -128,7 +136,8 @@ def measure_camera_size(width, height, duration=20.0, model='', rate=30.0, warmu
     sim = MH5Sim()
     frame = cv2.resize(sim.render(), (width, height), interpolation=cv2.INTER_LINEAR)
     sim.close()
-    with NodeGroup({'pose_estimator': {'model_path': model}}, nodes=('pose_estimator',)) as nodes:
+    params = {'pose_estimator': {'model_path': model, 'thread_priority': thread_priority}}
+    with NodeGroup(params, nodes=('pose_estimator',)) as nodes:
         rclpy.init()
         probe = LatencyProbe(check=nodes.check_alive)
         publisher = probe.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
@@ -172,6 +181,10 @@ def add_arguments(parser):
     parser.add_argument('--duration', type=float, default=60.0, help='seconds measured (default 60)')
     parser.add_argument('--model', default='', help="checkpoint ('' = shipped model)")
     parser.add_argument('--json', action='store_true', help='print the figures as JSON')
+    parser.add_argument('--thread-priority', type=int, default=DEFAULT_PRIORITY,
+                        choices=range(MAX_PRIORITY + 1), metavar=f'0..{MAX_PRIORITY}',
+                        help="the estimator's and the controller's thread_priority (SCHED_FIFO; "
+                             f'0 = normal scheduling; default {DEFAULT_PRIORITY})')
     parser.add_argument('--camera-sizes', nargs='+', type=_size, metavar='WxH',
                         help='instead of the loop: the estimator alone at these frame sizes '
                              '(e.g. 640x480 1280x720 1920x1080), --duration s each')
@@ -182,7 +195,8 @@ def _run_camera_sizes(args):
     for width, height in args.camera_sizes:
         if not args.json:
             print(f'{width}x{height}: estimator alone, {args.duration:g} s ...', file=sys.stderr)
-        f = measure_camera_size(width, height, args.duration, args.model)
+        f = measure_camera_size(width, height, args.duration, args.model,
+                                thread_priority=args.thread_priority)
         results.append(f)
         if not args.json:
             lat = f['frame_to_estimate']
@@ -199,11 +213,13 @@ def run(args):
     """Print loop latency and drop figures (or the estimator's at ``--camera-sizes``)."""
     if args.camera_sizes:
         return _run_camera_sizes(args)
-    figures = measure(args.duration, args.model, log=(lambda *a: None) if args.json else print)
+    figures = measure(args.duration, args.model, log=(lambda *a: None) if args.json else print,
+                      thread_priority=args.thread_priority)
     if args.json:
         print(json.dumps(figures, indent=2))
         return 0
-    print(f"over {figures['duration_s']:g} s at the camera rate: {figures['frames_published']} frames "
+    print(f"over {figures['duration_s']:g} s at the camera rate (thread_priority "
+          f"{figures['thread_priority']}): {figures['frames_published']} frames "
           f"published, {figures['frames_dropped']} without an estimate, "
           f"{figures['commands_missing']} without a command")
     for name in ('image_to_estimate', 'image_to_command'):
