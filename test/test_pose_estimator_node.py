@@ -365,9 +365,11 @@ def test_method_switch_to_the_classical_baseline_clears_the_goal(make_harness, g
     assert not h.set_param('model_path', '/tmp/other.pt').successful
 
 
-def test_bad_device_is_refused(make_harness):
+def test_bad_device_and_priority_are_refused(make_harness):
     with pytest.raises(ValueError, match="device='gpu'"):
         make_harness(device='gpu')
+    with pytest.raises(ValueError, match='thread_priority=-1: must be 0'):
+        make_harness(thread_priority=-1)
 
 
 def test_destroy_node_joins_the_worker(make_harness):
@@ -434,3 +436,28 @@ def test_orb_is_refused_while_the_cnn_sees_no_part_unless_the_check_is_off(make_
         if check:
             assert 'part not (fully) in view' in response.message
             assert h.node.goal_pose is None
+
+
+def test_cnn_aligned_needs_a_part_relative_model(make_harness, sure_model_path):
+    with pytest.raises(ValueError, match="method='cnn_aligned' needs a part-relative model"):
+        make_harness(method='cnn_aligned')                  # the base-frame checkpoint
+    h = make_harness()
+    result = h.set_param('method', 'cnn_aligned')
+    assert not result.successful and 'part-relative' in result.reason
+    h = make_harness(model=sure_model_path, method='cnn_aligned')
+    h.estimate_for(rgb_to_image_msg(GOAL, stamp(1)))
+    assert h.trigger('capture_goal').success
+    msg = h.estimate_for(rgb_to_image_msg(CURRENT, stamp(2)))
+    assert msg.header.frame_id == 'part'
+    assert pose_cov_stamped_to_estimate(msg)[1]             # valid, as the CNN says
+    assert h.node.frame_counts['aligned'] == 0   # too small a pattern to hold the part
+    # a render where the (constant) CNN pose puts the part, as goal and current: it aligns
+    from cnn_ibvs_ros.simulation.sim import MH5Sim, pose_from_part_relative
+    sim = MH5Sim()
+    sim.place(pose_from_part_relative(h.node.goal_pose, sim.part_pose(), sim.block_top_z))
+    render = sim.render().copy()
+    sim.close()
+    h.goal_image.publish(rgb_to_image_msg(render, stamp(3)))
+    assert h.spin_until(lambda: len(h.goals) >= 2)
+    h.estimate_for(rgb_to_image_msg(render, stamp(4)))
+    assert h.node.frame_counts['aligned'] == 1

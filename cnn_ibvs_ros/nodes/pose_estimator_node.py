@@ -34,10 +34,12 @@ from std_srvs.srv import Trigger
 from cnn_ibvs_ros.nodes.node_main import run_node
 from cnn_ibvs_ros.learning.checkpoint import CheckpointError, load_estimator
 from cnn_ibvs_ros.learning.classical import ClassicalEstimator
+from cnn_ibvs_ros.learning.part_alignment import PartAlignedEstimator
 from cnn_ibvs_ros.learning.part_gate import PartGatedEstimator
 from cnn_ibvs_ros.core.estimate import CAMERA_FRAME, PART_FRAME
 from cnn_ibvs_ros.simulation.tf_frames import estimated_part_transform
 from cnn_ibvs_ros.core.frame_gaps import FrameGapDetector
+from cnn_ibvs_ros.core.realtime import DEFAULT_PRIORITY, MAX_PRIORITY, check_priority
 from cnn_ibvs_ros.core.timing import StageTimes
 from cnn_ibvs_ros.nodes.image_conversion import (ImageConversionError, WarningThrottle, image_msg_to_rgb,
                                            load_image_file)
@@ -46,7 +48,7 @@ from cnn_ibvs_ros.nodes.msg_conversions import (estimate_to_pose_cov_stamped, fr
 
 DEVICE_PATTERN = re.compile(r'auto|cpu|cuda(:\d+)?')
 DEVICE_CHOICES = 'auto, cpu, cuda, cuda:N'
-METHODS = ('cnn', 'orb')
+METHODS = ('cnn', 'cnn_aligned', 'orb')
 GOAL_WAIT_S = 30.0
 DIAGNOSTICS_PERIOD = 1.0    # s of wall time, as diagnostic_updater          # how long ~/capture_goal waits for the goal's estimate
 WARN_THROTTLE_S = 5.0
@@ -81,9 +83,13 @@ class PoseEstimatorNode(Node):
         torch_threads = self.get_parameter('torch_threads').value
         if torch_threads < 0:
             raise ValueError(f'parameter torch_threads={torch_threads}: must be >= 0')
-        if self.get_parameter('method').value not in METHODS:
-            raise ValueError(f"parameter method='{self.get_parameter('method').value}': must be "
-                             f"one of {', '.join(METHODS)}")
+        priority = self.get_parameter('thread_priority').value
+        problem = check_priority(priority)
+        if problem:
+            raise ValueError(f'parameter thread_priority={priority}: {problem}')
+        method = self.get_parameter('method').value
+        if method not in METHODS:
+            raise ValueError(f"parameter method='{method}': must be one of {', '.join(METHODS)}")
         min_confidence = self.get_parameter('min_confidence').value
         if not 0.0 < min_confidence < 1.0:
             raise ValueError(f'parameter min_confidence={min_confidence}: must be in (0, 1)')
@@ -92,7 +98,7 @@ class PoseEstimatorNode(Node):
         self._latest = None          # newest camera frame (for ~/capture_goal)
         self._pending = None         # (newest frame not yet taken by the worker, its arrival)
         self._stages = StageTimes(('queue', 'decode', 'inference', 'publish', 'total'))
-        self._counts = {'processed': 0, 'invalid': 0, 'skipped': 0, 'bad': 0}
+        self._counts = {'processed': 0, 'invalid': 0, 'skipped': 0, 'bad': 0, 'aligned': 0}
         self._goal_pose = None       # cached goal estimate, None = no goal
         self._goal_generation = 0    # bumped by every goal change, so stale jobs don't publish
         self._staged_goal = None     # (path, image) validated by the parameter callback
@@ -123,7 +129,14 @@ class PoseEstimatorNode(Node):
                     f"orb_part_check: the model's frame is '{cnn.reference_frame}', it has no "
                     'part-in-view output: method orb runs unchecked')
         self._estimators = {'cnn': cnn, 'orb': orb}
-        self._estimator = self._estimators[self.get_parameter('method').value]
+        if cnn.reference_frame == PART_FRAME:   # the fine stage needs the part's geometry
+            self._estimators['cnn_aligned'] = PartAlignedEstimator(cnn)
+        if method not in self._estimators:
+            self._worker.shutdown()
+            raise ValueError(f"parameter method='{method}' needs a part-relative model; "
+                             f"'{self.get_parameter('model_path').value}' estimates in frame "
+                             f"'{cnn.reference_frame}'")
+        self._estimator = self._estimators[method]
         self._frame_id = self._estimator.reference_frame
 
         self._current_pub = self.create_publisher(
@@ -161,14 +174,21 @@ class PoseEstimatorNode(Node):
             'torch device for inference', string, True, 'one of: ' + DEVICE_CHOICES))
         self.declare_parameter('torch_threads', 1, desc(
             'CPU threads for torch on the worker; 0 = torch default', integer, True, '>= 0'))
+        self.declare_parameter('thread_priority', DEFAULT_PRIORITY, desc(
+            "SCHED_FIFO priority of the node's threads (inference, callbacks, DDS) under ros2 "
+            'run (0 = normal scheduling); refused without permission, with a warning '
+            '(docs/safety.md)',
+            integer, True, f'0 .. {MAX_PRIORITY}'))
         self.declare_parameter('goal_image_path', '', desc(
             "image file used as the goal; setting it (again) loads it; '' = none", string))
         self.declare_parameter('min_confidence', 0.5, desc(
             'an estimate whose part-in-view confidence is below this is invalid',
             ParameterType.PARAMETER_DOUBLE, True, 'in (0, 1)'))
         self.declare_parameter('method', 'cnn', desc(
-            'estimator: cnn (the network, part-relative) or orb (the classical baseline: ORB '
-            'matches + RANSAC similarity against the goal image); a change clears the goal',
+            'estimator: cnn (the network, part-relative), cnn_aligned (the network, refined by '
+            "aligning the goal image's part with the current image; part-relative models) or orb "
+            '(the classical baseline: ORB matches + RANSAC similarity against the goal image); '
+            'a change clears the goal',
             string, constraints='one of: ' + ', '.join(METHODS)))
         self.declare_parameter('part_frame', 'part', desc(
             "TF frame of the estimated part: every valid part-relative estimate is sent on /tf "
@@ -192,6 +212,9 @@ class PoseEstimatorNode(Node):
             if param.name == 'method' and param.value not in METHODS:
                 return SetParametersResult(
                     successful=False, reason=f'method must be one of {", ".join(METHODS)}')
+            if param.name == 'method' and param.value not in self._estimators:
+                return SetParametersResult(
+                    successful=False, reason=f'method {param.value} needs a part-relative model')
             if param.name == 'orb_goal_depth' and not 0.05 < param.value <= 2.0:
                 return SetParametersResult(
                     successful=False, reason='orb_goal_depth must be in (0.05, 2] m')
@@ -270,6 +293,8 @@ class PoseEstimatorNode(Node):
         self._stages.mark('publish')
         self._stages.record('total', 1e3 * (time.perf_counter() - arrival))
         self._count('processed' if estimate.valid else 'invalid')
+        if (getattr(self._estimator, 'last_stats', None) or {}).get('aligned'):
+            self._count('aligned')   # cnn_aligned: the fine stage counted for this frame
         if not estimate.valid and self._throttle.ready('invalid'):
             self.get_logger().warn(f'invalid estimate: {estimate.reason}')
 
@@ -430,7 +455,8 @@ class PoseEstimatorNode(Node):
     @property
     def frame_counts(self):
         """Counts of camera frames: processed (valid estimate), invalid (estimate marked
-        invalid), skipped (replaced while busy), bad (undecodable)."""
+        invalid), skipped (replaced while busy), bad (undecodable), aligned (method
+        cnn_aligned: the alignment refined the estimate)."""
         with self._lock:
             return dict(self._counts)
 

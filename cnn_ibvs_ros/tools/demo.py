@@ -42,7 +42,7 @@ from cnn_ibvs_ros.control.trials import (SCENARIO_HELP, SCENARIOS, TrialRanges, 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TELEPORT_TOLERANCE = 2e-4   # m / rad: the arm has arrived at a teleport target
-METHODS = ('cnn', 'orb')
+METHODS = ('cnn', 'cnn_aligned', 'orb')
 # The controller's reference frame and trust range for each estimator method (the estimator's
 # `method` and the controller's `reference_frame` must agree; see docs/nodes.md).
 METHOD_CONTROLLER_PARAMS = {
@@ -51,6 +51,7 @@ METHOD_CONTROLLER_PARAMS = {
     'orb': {'reference_frame': 'goal_camera', 'trusted_min': [-0.06, -0.06, -0.10, -math.pi],
             'trusted_max': [0.06, 0.06, 0.10, math.pi]},
 }
+METHOD_CONTROLLER_PARAMS['cnn_aligned'] = METHOD_CONTROLLER_PARAMS['cnn']   # also part-relative
 NO_PART_WAIT_S = 2.0        # wall seconds the arm is watched in the no_part scenario
 NO_PART_TRAVEL_MM = 2.0     # the no_part scenario passes when the camera moved less
 

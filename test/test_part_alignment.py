@@ -1,0 +1,119 @@
+"""The CNN's estimate refined by aligning the goal's part region (learning.part_alignment)."""
+import math
+
+import numpy as np
+import pytest
+
+from cnn_ibvs_ros.core.estimate import PART_FRAME, Estimate
+from cnn_ibvs_ros.learning.classical import default_intrinsics
+from cnn_ibvs_ros.learning.geometric_augment import project_part_corners
+from cnn_ibvs_ros.learning.part_alignment import (PartAlignedEstimator, compose_motion,
+                                                  motion_from_warp, relative_motion,
+                                                  warp_from_motion)
+
+GOAL = np.array([0.004, -0.006, 0.30, 0.3])      # camera in the part frame (m, rad)
+
+
+def motions(n, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-1, 1, (n, 4)) * [0.02, 0.02, 0.05, math.radians(30)]
+
+
+def test_motion_and_pose_are_inverse():
+    for m in motions(20):
+        pose = compose_motion(GOAL, m)
+        np.testing.assert_allclose(relative_motion(pose, GOAL), m, atol=1e-12)
+
+
+def test_warp_and_motion_are_inverse():
+    f = default_intrinsics()['fx']
+    for m in motions(20, seed=1):
+        np.testing.assert_allclose(motion_from_warp(warp_from_motion(m, GOAL[2], f), GOAL[2], f),
+                                   m, atol=1e-9)
+
+
+def test_the_warp_moves_the_part_top_as_the_camera_sees_it():
+    """Against the projection the training labels use: the top face's corners seen from the
+    goal and from the moved camera are related by the warp."""
+    k = default_intrinsics()
+    c = np.array([k['cx'], k['cy']])
+    for m in motions(10, seed=2):
+        goal_px, cur_px = (project_part_corners(p[None], k)[0][1::2]     # the top corners
+                           for p in (GOAL, compose_motion(GOAL, m)))
+        warp = warp_from_motion(m, GOAL[2], k['fx'])
+        np.testing.assert_allclose((goal_px - c) @ warp[:, :2].T + warp[:, 2] + c, cur_px,
+                                   atol=1e-6)
+
+
+class StubCNN:
+    """A part-relative 'CNN' that returns the poses it is given."""
+
+    reference_frame = PART_FRAME
+    min_confidence = 0.5
+
+    def __init__(self):
+        self.poses = []
+
+    def estimate(self, image):
+        pose, valid = self.poses.pop(0)
+        return Estimate(np.asarray(pose, float), valid, 0.9 if valid else 0.1, PART_FRAME,
+                        np.full(4, 1e-4), '' if valid else 'part not in view')
+
+    estimate_goal = estimate
+
+
+@pytest.fixture(scope='module')
+def renders():
+    """Goal and current renders of the nominal scene, and the current camera's true pose."""
+    from cnn_ibvs_ros.simulation.sim import MH5Sim, pose_from_part_relative
+    sim = MH5Sim()
+    try:
+        images, truth = [], []
+        for rel in (GOAL, compose_motion(GOAL, [0.002, -0.0015, 0.006, math.radians(2.0)])):
+            sim.place(pose_from_part_relative(rel, sim.part_pose(), sim.block_top_z))
+            images.append(sim.render().copy())
+            truth.append(sim.part_relative_camera_pose())
+        return images, truth
+    finally:
+        sim.close()
+
+
+def test_alignment_recovers_the_motion_the_cnn_gets_wrong(renders):
+    (goal_img, cur_img), (goal_true, cur_true) = renders
+    cnn = StubCNN()
+    estimator = PartAlignedEstimator(cnn)
+    cnn_error = np.array([0.003, -0.002, 0.012, math.radians(2.0)])   # typical CNN errors
+    cnn.poses = [(goal_true, True), (cur_true + cnn_error, True), (cur_true + cnn_error, True)]
+    assert estimator.estimate_goal(goal_img).valid
+    for _ in range(2):      # from the CNN's motion, then from the tracked warp
+        estimate = estimator.estimate(cur_img)
+        assert estimator.last_stats['aligned'] and estimator.last_stats['correlation'] > 0.9
+        error = relative_motion(estimate.pose, goal_true) - relative_motion(cur_true, goal_true)
+        assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
+        assert abs(math.degrees(error[3])) < 0.3, error
+        assert estimate.valid and estimate.frame == PART_FRAME
+
+
+def test_the_cnn_decides_validity_and_disagreement_keeps_its_estimate(renders):
+    (goal_img, cur_img), (goal_true, cur_true) = renders
+    cnn = StubCNN()
+    estimator = PartAlignedEstimator(cnn, max_correction=(0.001, 0.001, 0.001, 0.01))
+    far = cur_true + [0.012, 0.0, 0.0, 0.0]
+    cnn.poses = [(goal_true, True), (far, True), (cur_true, False), (GOAL * 2, False)]
+    estimator.estimate_goal(goal_img)
+    estimate = estimator.estimate(cur_img)          # alignment disagrees: the CNN's pose
+    assert not estimator.last_stats['aligned']
+    np.testing.assert_array_equal(estimate.pose, far)
+    estimate = estimator.estimate(cur_img)          # invalid: passed on, not aligned
+    assert not estimate.valid and estimate.reason == 'part not in view'
+    assert not estimator.last_stats['aligned']
+    goal_before = estimator._goal
+    assert not estimator.estimate_goal(cur_img).valid   # a refused goal keeps the old one
+    assert estimator._goal is goal_before
+
+
+def test_a_base_frame_model_is_refused():
+    cnn = StubCNN()
+    cnn.reference_frame = 'base_link'
+    with pytest.raises(ValueError, match='part-relative'):
+        PartAlignedEstimator(cnn)
