@@ -25,8 +25,9 @@ $(STAMP): requirements.txt requirements-ros.txt requirements-dev.txt setup.py se
 	$(PY) tools/build_ros_msgs.py   # tf2_msgs: no wheel on PyPI, built against the ROS wheels
 	touch $@
 
-# The scenario suite's headline: every scenario, the CNN and the classical baseline, 2 trials each.
-DEMO_ARGS ?= --scenario all --methods cnn,orb --trials 2 --timeout 10
+# The scenario suite's headline: every scenario, the CNN (alone and with part alignment) and the
+# classical baseline, 2 trials each.
+DEMO_ARGS ?= --scenario all --methods cnn,cnn_aligned,orb --trials 2 --timeout 10
 
 demo: $(STAMP)
 	$(ROS_ENV) $(VENV)/bin/cnn_ibvs demo $(DEMO_ARGS)

@@ -117,3 +117,13 @@ def test_a_base_frame_model_is_refused():
     cnn.reference_frame = 'base_link'
     with pytest.raises(ValueError, match='part-relative'):
         PartAlignedEstimator(cnn)
+
+
+def test_bench_align_reports_both_stages():
+    """``cnn_ibvs bench-align`` on two nominal pairs: the fine stage counts and beats the CNN."""
+    from cnn_ibvs_ros.tools.bench_align import measure
+    offset = np.array([0.003, 0.003, 0.008, math.radians(3.0)])
+    result = measure(['nominal'], trials=2, seed=3, offset=offset, progress=False)['nominal']
+    assert result['pairs'] == 2 and result['counted'] == 2
+    assert max(result['aligned_error']['max'][:2]) < 0.5          # mm
+    assert result['aligned_error']['median'][2] < result['cnn_error']['median'][2]

@@ -18,6 +18,7 @@ COMMANDS = {
     'plot': ('cnn_ibvs_ros.tools.bag_plot', 'plot servo errors and commands from a bag to PNG'),
     'bench-sim': ('cnn_ibvs_ros.tools.bench_sim', 'simulator figures: physics real-time factor, frames/s'),
     'bench-net': ('cnn_ibvs_ros.tools.bench_net', 'network inference latency and training throughput'),
+    'bench-align': ('cnn_ibvs_ros.tools.bench_align', 'the fine stage (cnn_aligned) against the CNN on rendered goal / current pairs'),
     'bench-loop': ('cnn_ibvs_ros.tools.bench_loop', 'image-to-estimate / image-to-command latency over DDS'),
     'faults': ('cnn_ibvs_ros.tools.faults', 'fault injection on the running loop (kills, garbage, clock stop) and a soak'),
     'stream-check': ('cnn_ibvs_ros.tools.stream_check', 'do camera frames of real sizes cross DDS between processes'),
