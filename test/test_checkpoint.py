@@ -161,3 +161,24 @@ def test_estimator_wraps_a_model_directly():
     model = TwoStreamNet(build_network('default'), PoseNormalizer(RANGES))
     estimator = PoseEstimator(model, {'note': 'untrained'})
     assert estimator.predict(images(1, (144, 192, 3))).shape == (1, 4)
+
+
+def test_single_cpu_images_take_the_optimized_path_and_failures_stay_eager(saved, monkeypatch):
+    path, _ = saved
+    estimator = load_estimator(path, device='cpu')
+    assert estimator.optimized is not None
+    calls = []
+    real = estimator.optimized
+    estimator.optimized = lambda batch: calls.append(len(batch)) or real(batch)
+    estimator.predict_one(images(1)[0])
+    estimator.predict(images(2))                       # a batch: the eager model
+    assert calls == [1]
+    assert load_estimator(path, device='cpu', optimize=False).optimized is None
+
+    def broken(*args, **kwargs):
+        raise RuntimeError('tracing failed')
+    monkeypatch.setattr(torch.jit, 'trace', broken)
+    fallback = load_estimator(path, device='cpu')
+    assert fallback.optimized is None
+    np.testing.assert_allclose(fallback.predict_one(images(1)[0]),
+                               estimator.predict(images(1))[0], atol=1e-6)

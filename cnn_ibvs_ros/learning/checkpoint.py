@@ -167,13 +167,51 @@ def load_checkpoint(path, device='cpu'):
 RANGE_MARGIN = 0.1   # fraction of a range's width an estimate may lie outside it and count
 
 
+class _Outputs(torch.nn.Module):
+    """``PoseNet.outputs`` as a module's ``forward``, so TorchScript can trace it."""
+
+    def __init__(self, model):
+        super().__init__()
+        self.model = model
+
+    def forward(self, images):
+        return self.model.outputs(images)
+
+
+def optimized_for_cpu(model, input_size):
+    """A frozen, inference-optimised TorchScript of ``model.outputs`` for one CPU image, or None.
+
+    ``torch.jit.optimize_for_inference`` folds batch norm into the convolutions and picks
+    oneDNN kernels (on this VM 26 % less time per frame at p50 and 35 % at p99 with frames
+    33 ms apart; docs/safety.md).  The result is checked against the eager model on a probe
+    image; on any difference or failure the caller keeps the eager model (None).
+    """
+    import warnings
+    width, height = input_size
+    probe = torch.randn(1, 3, height, width, generator=torch.Generator().manual_seed(0))
+    try:
+        with warnings.catch_warnings(), torch.inference_mode():
+            warnings.simplefilter('ignore')     # TracerWarning: constants baked in, as intended
+            traced = torch.jit.trace(_Outputs(model).eval(), probe, check_trace=False)
+            fast = torch.jit.optimize_for_inference(torch.jit.freeze(traced))
+            for _ in range(3):                   # the profiling executor optimises on first calls
+                got = fast(probe)
+            expected = model.outputs(probe)
+    except Exception:   # any tracing / freezing problem: stay eager
+        return None
+    same = all(torch.allclose(a, b, rtol=1e-4, atol=1e-5) for a, b in zip(expected, got))
+    return fast if same else None
+
+
 class PoseEstimator:
     """Single-image pose inference with a loaded checkpoint (the pose estimator's core).
 
     ``min_confidence``: an estimate whose validity probability is below it is invalid.
+    ``optimize``: on the CPU, single images go through :func:`optimized_for_cpu` (same
+    outputs, less time); batches and GPUs use the eager model.
     """
 
-    def __init__(self, model, metadata, min_confidence=0.5):
+    def __init__(self, model, metadata, min_confidence=0.5, optimize=True):
         self.model = model.eval()
         self.metadata = metadata
         self.device = next(model.parameters()).device
@@ -186,6 +224,9 @@ class PoseEstimator:
         scale = (1e-3, 1e-3, 1e-3, math.pi / 180.0)
         self.variances = np.array([(1.25 * float(mae.get(n, 1.0)) * k) ** 2
                                    for n, k in zip(('x', 'y', 'z', 'rz'), scale)])
+        self.optimized = None    # TorchScript for single CPU images (None: eager only)
+        if optimize and self.device.type == 'cpu':
+            self.optimized = optimized_for_cpu(self.model, self.input_size)
 
     @property
     def input_size(self):
@@ -195,8 +236,10 @@ class PoseEstimator:
     def predict_with_validity(self, images):
         """Images (as :meth:`predict`) -> ((N, 4) float64 poses, (N,) validity probability)."""
         batch = preprocess(images, self.input_size, self.device)
+        forward = self.optimized if self.optimized is not None and len(batch) == 1 \
+            else self.model.outputs
         with torch.inference_mode():
-            poses, validity = self.model.outputs(batch)
+            poses, validity = forward(batch)
         return (poses.to('cpu', torch.float64).numpy(),
                 validity.to('cpu', torch.float64).numpy())
 
@@ -241,8 +284,8 @@ class PoseEstimator:
     estimate_goal = estimate
 
 
-def load_estimator(path=None, device='auto', min_confidence=0.5):
+def load_estimator(path=None, device='auto', min_confidence=0.5, optimize=True):
     """PoseEstimator of the checkpoint at ``path`` (None or '' -> the shipped model)."""
     model, info = load_checkpoint(Path(path) if path else DEFAULT_MODEL_PATH,
                                   device=resolve_device(device))
-    return PoseEstimator(model, info, min_confidence)
+    return PoseEstimator(model, info, min_confidence, optimize)
