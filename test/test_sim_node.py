@@ -111,6 +111,19 @@ def test_a_command_acts_for_command_timeout_only(rig, spin):
     assert 0.0 < moved < 0.1 * 0.05 + 1.5e-3      # at most command_timeout of motion
 
 
+def test_a_late_command_is_cut_short_by_its_stamp(rig, spin):
+    """Taken in 60 ms (sim time) after it was made, three camera periods at 50 Hz, a command
+    acts until command_timeout after its stamp plus one period: 10 ms, not 50 ms."""
+    sim, probe, got, cmd = rig
+    assert spin(lambda: sim.sim.time > 0.2)           # a stamp of t - 60 ms is then not 0
+    start, t0 = sim.sim.camera_pose(), sim.sim.time
+    cmd.publish(_twist(probe, vx=0.1, stamp=t0 - 0.06))
+    assert spin(lambda: sim.sim.time > t0 + 0.3)
+    moved = sim.sim.camera_pose()[0] - start[0]
+    assert moved < 0.1 * 0.01 + 1.5e-3              # at most ~10 ms of motion
+    assert moved < 0.1 * 0.05 - 1.5e-3              # not command_timeout's 50 ms
+
+
 @pytest.mark.parametrize('bad', [dict(vx=math.nan), dict(wz=math.inf), dict(vx=0.05, frame='tool0'),
                                  dict(vx=0.05, stamp=1e9),        # wall-clock stamp: not sim time
                                  dict(vx=0.05, stamp=1e-3)])      # older than 0.25 s

@@ -197,10 +197,13 @@ class MH5SimNode(Node):
     def _expiry(self, stamp):
         """Sim time at which a command with ``stamp`` stops, or None (refused, with a warning).
 
-        A command acts for command_timeout from its arrival, checked every physics step, so a
-        dead publisher moves the arm that long at most.  Its stamp (sim time; 0 = unstamped, as
-        ``ros2 topic pub`` sends) only refuses what cannot be current: ahead of the simulator's
-        clock, or older than MAX_COMMAND_AGE (a command that sat in a queue).
+        A command acts for command_timeout from its arrival, checked every physics step, but
+        from no later than one camera period after its stamp (sim time): a command taken in
+        late by a busy simulator (one that cannot keep its camera rate) does not extend the
+        motion after its publisher died (arrival alone allowed up to 100 ms of it, measured).
+        Unstamped commands (stamp 0, as ``ros2 topic pub`` sends) count from their arrival.  A
+        stamp ahead of the simulator's clock, or older than MAX_COMMAND_AGE (a command that sat
+        in a queue), is refused.
         """
         now, timeout = self.sim.time, self._param('command_timeout')
         stamped = stamp.sec + stamp.nanosec * 1e-9
@@ -215,7 +218,9 @@ class MH5SimNode(Node):
                 f'cmd_twist rejected: stamped {1e3 * (now - stamped):.0f} ms ago, older than '
                 f'{1e3 * MAX_COMMAND_AGE:.0f} ms', throttle_duration_sec=WARN_PERIOD)
             return None
-        return now + timeout
+        if not stamped:
+            return now + timeout
+        return min(now, stamped + 1.0 / self._param('camera_rate')) + timeout
 
     def _on_teleport(self, msg):
         if msg.header.frame_id not in ('', self._param('base_frame')):

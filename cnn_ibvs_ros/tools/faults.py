@@ -552,8 +552,11 @@ def add_arguments(parser):
 
 def _parameters(args):
     import yaml
-    params = {'pose_estimator': {'use_sim_time': True, 'model_path': args.model},
-              'servo_controller': dict(controller_parameters(args.model), use_sim_time=True)}
+    controller = dict(controller_parameters(args.model), use_sim_time=True)
+    estimator = {'use_sim_time': True, 'model_path': args.model}
+    if controller['reference_frame'] == 'part':   # the faults are under test, not the CNN's z:
+        estimator['method'] = 'cnn_aligned'       # the method that converges in the nominal scene
+    params = {'pose_estimator': estimator, 'servo_controller': controller}
     for text in args.set:
         key, _, value = text.partition('=')
         node, _, param = key.partition('.')
