@@ -60,6 +60,8 @@ def test_every_thread_gets_the_priority_when_permitted():
     if os.geteuid() != 0 and resource.getrlimit(resource.RLIMIT_RTPRIO)[0] < 10:
         pytest.skip('no permission for SCHED_FIFO here (not root, rtprio limit < 10)')
     result = _child(10)
+    if result['problem'] and 'no permission' in result['problem']:
+        pytest.skip('SCHED_FIFO refused here (e.g. root in a container without CAP_SYS_NICE)')
     assert result['problem'] is None
     assert result['policies'] == [['SCHED_FIFO', 10]]     # both threads, none left behind
 
