@@ -117,7 +117,7 @@ class PartAlignedEstimator:
         self.pad_px = int(pad_px)
         self.search_px = int(search_px)
         self._criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(max_iterations), 1e-4)
-        self._goal = None       # (CNN goal pose, edge template, its top-left corner, intrinsics)
+        self._goal = None       # (CNN goal pose, edge templates, their top-left corner, intrinsics)
         self._track = None      # the last accepted alignment's warp (centred pixels)
         self.last_stats = {}
 
@@ -133,8 +133,9 @@ class PartAlignedEstimator:
         k = self.intrinsics
         return k if (w, h) == (k['width'], k['height']) else scale_intrinsics(k, w, h)
 
-    def _part_box(self, pose, k, shape, margin):
-        uv = project_part_corners(pose[None], k)[0]
+    @staticmethod
+    def _box(uv, margin, shape):
+        """Top-left and bottom-right (px, clipped to the image) of points ``uv`` + ``margin``."""
         lo = np.maximum(np.floor(uv.min(axis=0) - margin), 0).astype(int)
         hi = np.minimum(np.ceil(uv.max(axis=0) + margin), [shape[1], shape[0]]).astype(int)
         return lo, hi
@@ -145,10 +146,12 @@ class PartAlignedEstimator:
         estimate = self.cnn.estimate_goal(image)
         if estimate.valid:
             k = self._camera(image.shape)
-            lo, hi = self._part_box(estimate.pose, k, image.shape, self.pad_px)
+            lo, hi = self._box(project_part_corners(estimate.pose[None], k)[0], self.pad_px,
+                               image.shape)
             template = edge_image(to_grey(image[lo[1]:hi[1], lo[0]:hi[0]]))
             ok = np.all(hi - lo >= 8)
-            self._goal = (np.array(estimate.pose, float), template, lo, k) if ok else None
+            templates = (template, cv2.pyrDown(template))    # full and half resolution
+            self._goal = (np.array(estimate.pose, float), templates, lo, k) if ok else None
             self._track = None
         return estimate
 
@@ -160,15 +163,17 @@ class PartAlignedEstimator:
         if not estimate.valid or self._goal is None:
             self._track = None
             return estimate
-        goal_pose, template, lo, k = self._goal
-        if self._camera(image.shape) != k:
-            self._track = None      # another image size than the goal's: no alignment
+        goal_pose, templates, lo, k = self._goal
+        search = self._search_region(image, estimate.pose, k) \
+            if self._camera(image.shape) == k else None   # another size than the goal's: none
+        if search is None:
+            self._track = None
             return estimate
         cnn_motion = relative_motion(estimate.pose, goal_pose)
         starts = [] if self._track is None else [self._track]
         starts.append(warp_from_motion(cnn_motion, goal_pose[2], k['fx']))
         for warp in starts:
-            result = self._align(image, estimate.pose, template, lo, k, warp)
+            result = self._align(templates, lo, k, search, warp)
             if result is None:
                 continue
             warp, correlation = result
@@ -185,16 +190,14 @@ class PartAlignedEstimator:
         stats['seconds'] = time.perf_counter() - t0
         return estimate
 
-    def _ecc_pyramid(self, template, region, mask, ecc):
+    def _ecc_pyramid(self, templates, search, ecc):
         """ECC at half resolution, then at full; (correlation, warp) or None."""
+        (template, small_template), (_, region, mask, small_region, small_mask) = templates, search
         one = np.ones(2, np.float32)
         a = ecc[:, :2]
         half = np.hstack([a, ((ecc[:, 2] - 0.5 * (one - a @ one)) / 2)[:, None]]).astype(np.float32)
-        small = [cv2.pyrDown(x) for x in (template, region)]
-        small_mask = cv2.resize(mask, (small[1].shape[1], small[1].shape[0]),
-                                interpolation=cv2.INTER_NEAREST)
         try:
-            _, half = cv2.findTransformECC(small[0], small[1], half, cv2.MOTION_AFFINE,
+            _, half = cv2.findTransformECC(small_template, small_region, half, cv2.MOTION_AFFINE,
                                            self._criteria, small_mask, 3)
             a = half[:, :2]
             ecc = np.hstack([a, (2 * half[:, 2] + 0.5 * (one - a @ one))[:, None]]).astype(np.float32)
@@ -203,25 +206,35 @@ class PartAlignedEstimator:
         except cv2.error:     # did not converge (or a flat region)
             return None
 
-    def _align(self, image, cnn_pose, template, lo, k, warp):
-        """ECC of the goal's part region in ``image`` from ``warp``; (warp, correlation) or None."""
-        c = np.array([k['cx'], k['cy']])
-        clo, chi = self._part_box(cnn_pose, k, image.shape, self.pad_px + self.search_px)
+    def _search_region(self, image, cnn_pose, k):
+        """Where to look for the part in ``image``, once per frame: (top-left corner, edge
+        image, mask, their half-resolution copies), or None when the region is too small."""
+        uv = project_part_corners(cnn_pose[None], k)[0]
+        clo, chi = self._box(uv, self.pad_px + self.search_px, image.shape)
         if np.any(chi - clo < 8):
             return None
         region = edge_image(to_grey(image[clo[1]:chi[1], clo[0]:chi[0]]))
         # Only where the CNN puts the part (plus the pad) counts: not the platform around it.
         mask = np.zeros(region.shape, np.uint8)
-        uv = project_part_corners(cnn_pose[None], k)[0] - clo
-        cv2.fillConvexPoly(mask, cv2.convexHull(uv.astype(np.float32)).astype(np.int32), 255)
+        cv2.fillConvexPoly(mask, cv2.convexHull((uv - clo).astype(np.float32)).astype(np.int32), 255)
         mask = cv2.dilate(mask, np.ones((2 * self.pad_px + 1,) * 2, np.uint8))
+        small = cv2.pyrDown(region)
+        small_mask = cv2.resize(mask, (small.shape[1], small.shape[0]),
+                                interpolation=cv2.INTER_NEAREST)
+        return clo, region, mask, small, small_mask
+
+    def _align(self, templates, lo, k, search, warp):
+        """ECC of the goal's part region in the search region from ``warp``; (warp,
+        correlation) or None."""
+        c = np.array([k['cx'], k['cy']])
+        clo = search[0]
         a = warp[:, :2]    # template pixel -> region pixel, from centred goal -> current pixels
         ecc = np.hstack([a, (a @ (lo - c) + warp[:, 2] + c - clo)[:, None]]).astype(np.float32)
-        result = self._ecc_pyramid(template, region, mask, ecc)
+        result = self._ecc_pyramid(templates, search, ecc)
         if result is None:
             return None
         correlation, ecc = result
-        h, w = template.shape
+        h, w = templates[0].shape
         corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], float)
         seen = corners @ ecc[:, :2].T + ecc[:, 2] + clo
         return fit_similarity(corners + lo - c, seen - c), float(correlation)

@@ -18,6 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from cnn_ibvs_ros.control.trials import SCENARIOS, draw_scenario_trials
+from cnn_ibvs_ros.core.pose import wrap_angle
 from cnn_ibvs_ros.learning.checkpoint import load_estimator
 from cnn_ibvs_ros.learning.part_alignment import PartAlignedEstimator, relative_motion
 from cnn_ibvs_ros.simulation.sim import MH5Sim, add_camera_noise, pose_from_part_relative
@@ -77,7 +78,7 @@ def measure(scenarios, trials, seed, offset, model='', progress=True):
             row['counted'] += bool(aligned.last_stats['aligned'])
             for key, e in (('cnn', cnn_estimate), ('aligned', estimate)):
                 error = relative_motion(e.pose, goal_estimate.pose) - truth
-                error[3] = math.remainder(error[3], 2 * math.pi)
+                error[3] = wrap_angle(error[3])
                 row[key].append(error)
     finally:
         sim.close()
