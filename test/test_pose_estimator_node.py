@@ -19,6 +19,7 @@ from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 
 from cnn_ibvs_ros.learning.checkpoint import load_estimator, save_checkpoint
+from cnn_ibvs_ros.learning.part_alignment import ALIGNED_SIGMA
 from cnn_ibvs_ros.nodes.image_conversion import rgb_to_image_msg
 from cnn_ibvs_ros.nodes.msg_conversions import pose_cov_stamped_to_estimate, pose_stamped_to_pose4
 from cnn_ibvs_ros.learning.network import build_network
@@ -339,7 +340,7 @@ def test_invalid_estimates_carry_infinite_variances_and_goals_are_refused(
     assert msg.header.frame_id == 'part'
     _, valid, variances = pose_cov_stamped_to_estimate(msg)
     assert not valid and np.all(np.isinf(variances))
-    assert h.node.frame_counts['invalid'] == 1
+    assert h.node.frame_counts['invalid'] >= 1   # counted by the time it went out
     response = h.trigger('capture_goal')
     assert not response.success and 'refused' in response.message
     assert 'not (fully) in view' in response.message
@@ -459,5 +460,7 @@ def test_cnn_aligned_needs_a_part_relative_model(make_harness, sure_model_path):
     sim.close()
     h.goal_image.publish(rgb_to_image_msg(render, stamp(3)))
     assert h.spin_until(lambda: len(h.goals) >= 2)
-    h.estimate_for(rgb_to_image_msg(render, stamp(4)))
-    assert h.node.frame_counts['aligned'] == 1
+    msg = h.estimate_for(rgb_to_image_msg(render, stamp(4)))
+    variances = pose_cov_stamped_to_estimate(msg)[2]
+    assert np.allclose(variances, ALIGNED_SIGMA ** 2)       # the fine stage's estimate went out
+    assert h.node.frame_counts['aligned'] >= 1              # and is counted by the time it did

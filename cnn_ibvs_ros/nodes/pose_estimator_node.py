@@ -287,14 +287,15 @@ class PoseEstimatorNode(Node):
             return
         self._stages.mark('inference')
         self._last_estimate = estimate
+        # Counted before publishing: whoever receives the estimate sees it counted.
+        self._count('processed' if estimate.valid else 'invalid')
+        if (getattr(self._estimator, 'last_stats', None) or {}).get('aligned'):
+            self._count('aligned')   # cnn_aligned: the fine stage counted for this frame
         self._current_pub.publish(estimate_to_pose_cov_stamped(estimate, msg.header.stamp))
         if self._tf_pub is not None and estimate.valid and estimate.frame == PART_FRAME:
             self._publish_part_tf(estimate.pose, msg.header)
         self._stages.mark('publish')
         self._stages.record('total', 1e3 * (time.perf_counter() - arrival))
-        self._count('processed' if estimate.valid else 'invalid')
-        if (getattr(self._estimator, 'last_stats', None) or {}).get('aligned'):
-            self._count('aligned')   # cnn_aligned: the fine stage counted for this frame
         if not estimate.valid and self._throttle.ready('invalid'):
             self.get_logger().warn(f'invalid estimate: {estimate.reason}')
 
