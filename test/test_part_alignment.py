@@ -7,7 +7,7 @@ import pytest
 from cnn_ibvs_ros.core.estimate import PART_FRAME, Estimate
 from cnn_ibvs_ros.learning.classical import default_intrinsics
 from cnn_ibvs_ros.learning.geometric_augment import project_part_corners
-from cnn_ibvs_ros.learning.part_alignment import (PartAlignedEstimator, compose_motion,
+from cnn_ibvs_ros.learning.part_alignment import (ALIGNED_SIGMA, PartAlignedEstimator, compose_motion,
                                                   motion_from_warp, relative_motion,
                                                   warp_from_motion)
 
@@ -84,14 +84,34 @@ def test_alignment_recovers_the_motion_the_cnn_gets_wrong(renders):
     estimator = PartAlignedEstimator(cnn)
     cnn_error = np.array([0.003, -0.002, 0.012, math.radians(2.0)])   # typical CNN errors
     cnn.poses = [(goal_true, True), (cur_true + cnn_error, True), (cur_true + cnn_error, True)]
-    assert estimator.estimate_goal(goal_img).valid
+    goal = estimator.estimate_goal(goal_img)
+    assert goal.valid
     for _ in range(2):      # from the CNN's motion, then from the tracked warp
         estimate = estimator.estimate(cur_img)
-        assert estimator.last_stats['aligned'] and estimator.last_stats['correlation'] > 0.9
-        error = relative_motion(estimate.pose, goal_true) - relative_motion(cur_true, goal_true)
+        assert estimator.last_stats['aligned'] and estimator.last_stats['inliers'] > 0.9
+        # what the servo acts on: r_c - r*, the motion from the goal
+        error = relative_motion(estimate.pose, goal.pose) - relative_motion(cur_true, goal_true)
         assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
         assert abs(math.degrees(error[3])) < 0.3, error
         assert estimate.valid and estimate.frame == PART_FRAME
+
+
+def test_the_goal_is_refined_by_the_part_outline(renders):
+    """The CNN's goal pose, typically wrong by mm, comes back fitted to the part's outline."""
+    (goal_img, _), (goal_true, _) = renders
+    cnn = StubCNN()
+    estimator = PartAlignedEstimator(cnn)
+    cnn.poses = [(goal_true + [-0.002, 0.003, -0.015, math.radians(-2.5)], True)]
+    goal = estimator.estimate_goal(goal_img)
+    assert goal.valid and estimator.last_stats['goal_outline_inliers'] > 0.8
+    error = goal.pose - goal_true       # (z: the fit's absolute bias, ~2 mm; the CNN's 15 mm)
+    assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 2.5e-3, error
+    assert abs(math.degrees(error[3])) < 0.3, error
+    np.testing.assert_allclose(goal.variances, ALIGNED_SIGMA ** 2)
+    cnn.poses = [(goal_true + [0.0, 0.0, 0.0, math.radians(90.0)], True)]  # outline misses
+    goal = estimator.estimate_goal(goal_img)
+    assert goal.valid and estimator._goal is None              # the CNN's goal, no alignment
+    np.testing.assert_allclose(goal.pose, goal_true + [0.0, 0.0, 0.0, math.radians(90.0)])
 
 
 def test_the_cnn_decides_validity_and_disagreement_keeps_its_estimate(renders):

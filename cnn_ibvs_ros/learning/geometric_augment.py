@@ -39,15 +39,16 @@ def half_turn_poses(poses):
     return turned
 
 
-def project_part_corners(poses, intrinsics):
-    """(N, 8, 2) pixel (u, v) of the part's bounding-box corners seen from part-frame ``poses``.
+def project_part_points(points, poses, intrinsics):
+    """(N, P, 2) pixel (u, v) of ``points`` (P, 3: m in the part's frame, z above the
+    platform) seen from part-frame ``poses`` (N, 4).
 
     Poses as the part datasets' labels: the camera's optical centre in the part frame, z above
     the part's top face, heading rz; the camera looks straight down (image up = heading x).
     """
     poses = np.asarray(poses, dtype=float)
-    corners = PART_CORNERS - np.array([0.0, 0.0, BLOCK_HEIGHT])   # origin on the top face
-    d = corners[None, :, :] - poses[:, None, :3]                  # (N, 8, 3)
+    points = np.asarray(points, float) - np.array([0.0, 0.0, BLOCK_HEIGHT])   # origin on top
+    d = points[None, :, :] - poses[:, None, :3]                   # (N, P, 3)
     c, s = np.cos(poses[:, 3])[:, None], np.sin(poses[:, 3])[:, None]
     heading_x = c * d[..., 0] + s * d[..., 1]            # R(-rz): into the heading frame
     heading_y = -s * d[..., 0] + c * d[..., 1]
@@ -55,6 +56,12 @@ def project_part_corners(poses, intrinsics):
     u = intrinsics['fx'] * (-heading_y) / depth + intrinsics['cx']   # optical x = -heading y
     v = intrinsics['fy'] * (-heading_x) / depth + intrinsics['cy']   # optical y = -heading x
     return np.stack([u, v], axis=-1)
+
+
+def project_part_corners(poses, intrinsics):
+    """(N, 8, 2) pixel (u, v) of the part's bounding-box corners seen from part-frame ``poses``
+    (as :func:`project_part_points`)."""
+    return project_part_points(PART_CORNERS, poses, intrinsics)
 
 
 def zoom_factors(poses, valid, intrinsics, z_min, rng, max_zoom=MAX_ZOOM):

@@ -25,8 +25,10 @@ import numpy as np
 
 from cnn_ibvs_ros.core.estimate import PART_FRAME, Estimate
 from cnn_ibvs_ros.core.pose import wrap_angle
-from cnn_ibvs_ros.learning.classical import default_intrinsics, fit_similarity, scale_intrinsics, to_grey
-from cnn_ibvs_ros.learning.geometric_augment import project_part_corners
+from cnn_ibvs_ros.learning.classical import default_intrinsics, fit_similarity, scale_intrinsics
+from cnn_ibvs_ros.learning.edge_registration import LEVELS, edge_points, gradient_pyramid, register
+from cnn_ibvs_ros.learning.geometric_augment import project_part_points
+from cnn_ibvs_ros.simulation.sim import BLOCK_HEIGHT, PART_OUTLINE, PART_OUTLINE_Z
 
 # Points on the part's plane (m, heading frame) through which motions and warps are converted.
 _PLANE_POINTS = np.array([[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03], [0.0, 0.0]])
@@ -80,12 +82,6 @@ def motion_from_warp(warp, goal_depth, f):
     return np.array([m_xy[0], m_xy[1], depth - goal_depth, wrap_angle(rz)])
 
 
-def edge_image(grey):
-    """Gradient magnitude (float32) of a grey image: edges whatever their polarity."""
-    g = cv2.GaussianBlur(grey.astype(np.float32), (0, 0), 1.0)
-    return cv2.magnitude(cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1))
-
-
 class PartAlignedEstimator:
     """A part-relative CNN estimator (``estimate`` / ``estimate_goal``) refined by alignment.
 
@@ -102,22 +98,21 @@ class PartAlignedEstimator:
     Every other attribute (``device``, ``input_size``, ``min_confidence``...) is the CNN's.
     """
 
-    def __init__(self, cnn, intrinsics=None, min_correlation=0.8,
-                 max_correction=(0.015, 0.015, 0.04, math.radians(15.0)), pad_px=8,
-                 search_px=20, max_iterations=40):
+    def __init__(self, cnn, intrinsics=None, min_inliers=0.5,
+                 max_correction=(0.015, 0.015, 0.04, math.radians(15.0)), pad_px=3,
+                 min_points=30):
         if cnn.reference_frame != PART_FRAME:
             raise ValueError(f"part alignment needs a part-relative model (frame '{PART_FRAME}'),"
                              f" got frame '{cnn.reference_frame}'")
-        if not 0.0 < min_correlation < 1.0:
-            raise ValueError(f'min_correlation must be in (0, 1), got {min_correlation}')
+        if not 0.0 < min_inliers < 1.0:
+            raise ValueError(f'min_inliers must be in (0, 1), got {min_inliers}')
         self.cnn = cnn
         self.intrinsics = dict(intrinsics) if intrinsics is not None else default_intrinsics()
-        self.min_correlation = float(min_correlation)
+        self.min_inliers = float(min_inliers)
         self.max_correction = np.asarray(max_correction, float)
         self.pad_px = int(pad_px)
-        self.search_px = int(search_px)
-        self._criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(max_iterations), 1e-4)
-        self._goal = None       # (CNN goal pose, edge templates, their top-left corner, intrinsics)
+        self.min_points = int(min_points)
+        self._goal = None       # (CNN goal pose, edge points and normals (centred px), intrinsics)
         self._track = None      # the last accepted alignment's warp (centred pixels)
         self.last_stats = {}
 
@@ -133,55 +128,80 @@ class PartAlignedEstimator:
         k = self.intrinsics
         return k if (w, h) == (k['width'], k['height']) else scale_intrinsics(k, w, h)
 
-    @staticmethod
-    def _box(uv, margin, shape):
-        """Top-left and bottom-right (px, clipped to the image) of points ``uv`` + ``margin``."""
-        lo = np.maximum(np.floor(uv.min(axis=0) - margin), 0).astype(int)
-        hi = np.minimum(np.ceil(uv.max(axis=0) + margin), [shape[1], shape[0]]).astype(int)
-        return lo, hi
+    def _outline(self, pose, k):
+        """The part's outline seen from ``pose``: points every ~0.5 mm and their outward
+        normals, centred pixels."""
+        corners = PART_OUTLINE
+        edges = np.roll(corners, -1, axis=0) - corners
+        lengths = np.linalg.norm(edges, axis=1)
+        pts, out = [], []
+        for start, edge, length in zip(corners, edges, lengths):
+            t = (np.arange(int(length / 0.0005)) + 0.5) / int(length / 0.0005)
+            pts.append(start + t[:, None] * edge)
+            out.append(np.repeat([[edge[1], -edge[0]]], len(t), axis=0) / length)  # (ccw)
+        pts, out = np.vstack(pts), np.vstack(out)
+        z = np.full((len(pts), 1), PART_OUTLINE_Z)
+        uv, tip = (project_part_points(np.hstack([p, z]), np.asarray(pose)[None], k)[0]
+                   for p in (pts, pts + 0.001 * out))
+        normals = tip - uv
+        centre = np.array([k['cx'], k['cy']])
+        return uv - centre, normals / np.linalg.norm(normals, axis=1, keepdims=True)
 
     def estimate_goal(self, image):
-        """The CNN's goal estimate; a valid one replaces the goal's part region (an invalid
-        one leaves the previous goal as it was)."""
+        """The CNN's goal estimate, refined by fitting the part's outline to the goal image's
+        edges.  A valid one whose outline fits replaces the goal (edge points inside the
+        fitted outline); one that does not fit leaves no goal to align with (the CNN's goal
+        goes out); an invalid one leaves the previous goal as it was."""
         estimate = self.cnn.estimate_goal(image)
-        if estimate.valid:
-            k = self._camera(image.shape)
-            lo, hi = self._box(project_part_corners(estimate.pose[None], k)[0], self.pad_px,
-                               image.shape)
-            template = edge_image(to_grey(image[lo[1]:hi[1], lo[0]:hi[0]]))
-            ok = np.all(hi - lo >= 8)
-            templates = (template, cv2.pyrDown(template))    # full and half resolution
-            self._goal = (np.array(estimate.pose, float), templates, lo, k) if ok else None
-            self._track = None
-        return estimate
+        if not estimate.valid:
+            return estimate
+        self._goal = self._track = None
+        k = self._camera(image.shape)
+        outline, normals = self._outline(estimate.pose, k)
+        identity = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        fit = register(outline, normals, self._search_region(image, outline, [identity], k),
+                       identity)
+        self.last_stats = {'goal_outline_inliers': 0.0 if fit is None else fit[1]}
+        if fit is None or fit[1] < self.min_inliers:
+            return estimate
+        warp = fit[0]
+        depth = estimate.pose[2] + BLOCK_HEIGHT - PART_OUTLINE_Z
+        motion = motion_from_warp(warp, depth, k['fx'])       # from the CNN's pose
+        if not self._agrees(motion, np.zeros(4)):
+            return estimate
+        goal_pose = compose_motion(estimate.pose, motion)
+        centre = np.array([k['cx'], k['cy']])
+        mask = np.zeros(image.shape[:2], np.uint8)
+        seen = outline @ warp[:, :2].T + warp[:, 2] + centre
+        cv2.fillPoly(mask, [np.round(seen).astype(np.int32)], 255)
+        mask = cv2.dilate(mask, np.ones((2 * self.pad_px + 1,) * 2, np.uint8))
+        points, point_normals, _ = edge_points(image, mask)
+        if len(points) < self.min_points:
+            return estimate
+        self._goal = (goal_pose, points - centre, point_normals, k)
+        return Estimate(goal_pose, True, estimate.confidence, PART_FRAME, ALIGNED_SIGMA ** 2)
 
     def estimate(self, image):
         """The CNN's estimate, refined by alignment when one counts (``last_stats`` says)."""
         t0 = time.perf_counter()
         estimate = self.cnn.estimate(image)
-        stats = self.last_stats = {'aligned': False, 'correlation': 0.0}
-        if not estimate.valid or self._goal is None:
-            self._track = None
+        stats = self.last_stats = {'aligned': False, 'inliers': 0.0}
+        if not estimate.valid or self._goal is None or self._camera(image.shape) != self._goal[3]:
+            self._track = None     # (another size than the goal's: no alignment)
             return estimate
-        goal_pose, templates, lo, k = self._goal
-        search = self._search_region(image, estimate.pose, k) \
-            if self._camera(image.shape) == k else None   # another size than the goal's: none
-        if search is None:
-            self._track = None
-            return estimate
+        goal_pose, points, normals, k = self._goal
         cnn_motion = relative_motion(estimate.pose, goal_pose)
         starts = [] if self._track is None else [self._track]
         starts.append(warp_from_motion(cnn_motion, goal_pose[2], k['fx']))
+        pyramid = self._search_region(image, points, starts, k)
         for warp in starts:
-            result = self._align(templates, lo, k, search, warp)
+            result = register(points, normals, pyramid, warp)
             if result is None:
                 continue
-            warp, correlation = result
-            stats['correlation'] = correlation
+            warp, inliers, rms = result
+            stats.update(inliers=inliers, rms_px=rms)
             motion = motion_from_warp(warp, goal_pose[2], k['fx'])
-            correction = np.abs(motion - cnn_motion)
-            correction[3] = abs(wrap_angle(correction[3]))
-            if correlation >= self.min_correlation and np.all(correction <= self.max_correction):
+            if inliers >= self.min_inliers and self._agrees(motion, cnn_motion):
                 self._track = warp
                 stats.update(aligned=True, seconds=time.perf_counter() - t0)
                 return Estimate(compose_motion(goal_pose, motion), True, estimate.confidence,
@@ -190,51 +210,20 @@ class PartAlignedEstimator:
         stats['seconds'] = time.perf_counter() - t0
         return estimate
 
-    def _ecc_pyramid(self, templates, search, ecc):
-        """ECC at half resolution, then at full; (correlation, warp) or None."""
-        (template, small_template), (_, region, mask, small_region, small_mask) = templates, search
-        one = np.ones(2, np.float32)
-        a = ecc[:, :2]
-        half = np.hstack([a, ((ecc[:, 2] - 0.5 * (one - a @ one)) / 2)[:, None]]).astype(np.float32)
-        try:
-            _, half = cv2.findTransformECC(small_template, small_region, half, cv2.MOTION_AFFINE,
-                                           self._criteria, small_mask, 3)
-            a = half[:, :2]
-            ecc = np.hstack([a, (2 * half[:, 2] + 0.5 * (one - a @ one))[:, None]]).astype(np.float32)
-            return cv2.findTransformECC(template, region, ecc, cv2.MOTION_AFFINE, self._criteria,
-                                        mask, 5)
-        except cv2.error:     # did not converge (or a flat region)
-            return None
+    def _agrees(self, motion, cnn_motion):
+        """Whether an alignment's ``motion`` is within ``max_correction`` of the CNN's."""
+        correction = np.abs(motion - cnn_motion)
+        correction[3] = abs(wrap_angle(correction[3]))
+        return bool(np.all(correction <= self.max_correction))
 
-    def _search_region(self, image, cnn_pose, k):
-        """Where to look for the part in ``image``, once per frame: (top-left corner, edge
-        image, mask, their half-resolution copies), or None when the region is too small."""
-        uv = project_part_corners(cnn_pose[None], k)[0]
-        clo, chi = self._box(uv, self.pad_px + self.search_px, image.shape)
-        if np.any(chi - clo < 8):
-            return None
-        region = edge_image(to_grey(image[clo[1]:chi[1], clo[0]:chi[0]]))
-        # Only where the CNN puts the part (plus the pad) counts: not the platform around it.
-        mask = np.zeros(region.shape, np.uint8)
-        cv2.fillConvexPoly(mask, cv2.convexHull((uv - clo).astype(np.float32)).astype(np.int32), 255)
-        mask = cv2.dilate(mask, np.ones((2 * self.pad_px + 1,) * 2, np.uint8))
-        small = cv2.pyrDown(region)
-        small_mask = cv2.resize(mask, (small.shape[1], small.shape[0]),
-                                interpolation=cv2.INTER_NEAREST)
-        return clo, region, mask, small, small_mask
-
-    def _align(self, templates, lo, k, search, warp):
-        """ECC of the goal's part region in the search region from ``warp``; (warp,
-        correlation) or None."""
-        c = np.array([k['cx'], k['cy']])
-        clo = search[0]
-        a = warp[:, :2]    # template pixel -> region pixel, from centred goal -> current pixels
-        ecc = np.hstack([a, (a @ (lo - c) + warp[:, 2] + c - clo)[:, None]]).astype(np.float32)
-        result = self._ecc_pyramid(templates, search, ecc)
-        if result is None:
-            return None
-        correlation, ecc = result
-        h, w = templates[0].shape
-        corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], float)
-        seen = corners @ ecc[:, :2].T + ecc[:, 2] + clo
-        return fit_similarity(corners + lo - c, seen - c), float(correlation)
+    @staticmethod
+    def _search_region(image, points, starts, k):
+        """The gradients of the part of ``image`` where any start puts the goal's points
+        (plus the widest search), once per frame: its gradient pyramid."""
+        centre = np.array([k['cx'], k['cy']])
+        moved = np.vstack([points @ w[:, :2].T + w[:, 2] for w in starts]) + centre
+        margin = max(f * max(r) for f, r in LEVELS) + 4
+        h, w = image.shape[:2]
+        lo = np.clip(np.floor(moved.min(axis=0) - margin), 0, [w - 1, h - 1]).astype(int)
+        hi = np.clip(np.ceil(moved.max(axis=0) + margin), lo + 1, [w, h]).astype(int)
+        return gradient_pyramid(image[lo[1]:hi[1], lo[0]:hi[0]], lo - centre)

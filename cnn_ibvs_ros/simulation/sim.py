@@ -66,6 +66,14 @@ class _Appearance:
 PART_HALF_EXTENT = (0.0275, 0.0165)
 PART_CORNERS = np.array([[sx * PART_HALF_EXTENT[0], sy * PART_HALF_EXTENT[1], z]
                          for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, BLOCK_HEIGHT)])
+# The outline of the part's main top face (m, its own frame, counter-clockwise), at
+# PART_OUTLINE_Z above the platform: block_body's footprint and block_chamfer's corner (see
+# mh5_scene.xml).  Looking down, it is the part's silhouette (the parts above it lie inside).
+_D = 0.006 * math.sqrt(2.0)     # block_chamfer: a 6 mm half-size square turned 45 deg
+PART_OUTLINE = np.array([[-0.0275, -0.0165], [0.0275, -0.0165], [0.0275, 0.0155 - _D],
+                         [0.025 + _D, 0.013], [0.025, 0.013 + _D], [0.0285 - _D, 0.0165],
+                         [-0.0275, 0.0165]])
+PART_OUTLINE_Z = 0.008
 HIDDEN_Z = -1.0   # z of an object taken out of the scene (under the floor)
 DISTRACTORS = tuple(f'distractor_{i}' for i in range(5))
 # Platform materials drawn by randomize_scene: training and evaluation never share one.

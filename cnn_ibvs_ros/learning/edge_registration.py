@@ -1,0 +1,163 @@
+"""Where the goal image's edges lie in the current image: a 2-D similarity fitted to edges.
+
+The goal's edge points (local maxima of the colour gradient along its direction, with their
+normals) are moved by a similarity; at each one the current image is searched along the
+moved normal for the strongest edge, and the similarity is refitted to those edges by
+iteratively reweighted least squares on the normal distances (a moving-edge tracker, as
+ViSP's).  Only where an edge is counts, not its contrast or polarity, so a change of light or
+colour moves nothing; edges that are not the part's (shadows, the platform's texture,
+distractors) fall out as outliers.  Points are in any common pixel frame (the caller's
+centred pixels); warps are 2x3 ``[[a, -b, tx], [b, a, ty]]`` with ``current ~ warp [goal; 1]``.
+"""
+import cv2
+import numpy as np
+
+# Search half-widths (px of the level) of the successive passes, per level (reduction factor):
+# wide at half resolution for the CNN's start, then narrowing so that nearby edges (the part's
+# own steps, shadows) do not compete.
+LEVELS = ((2, (8.0, 4.0, 2.0)), (1, (3.0, 2.0, 1.5)))
+SAMPLE_STEP = 0.5          # px between samples along a normal
+INLIER_PX = 1.0            # |normal distance| of an inlier after the last pass
+MAX_SETTLE, SETTLED_PX = 6, 0.02   # extra passes at the last radius; the move that is settled
+
+
+def colour_gradients(image, blur_sigma=1.0):
+    """(gx, gy), float32 (H, W, C): Sobel per colour channel of the blurred ``image``."""
+    img = np.asarray(image)
+    img = (img[..., None] if img.ndim == 2 else img[..., :3]).astype(np.float32)
+    smooth = cv2.GaussianBlur(img, (0, 0), blur_sigma).reshape(img.shape)
+    gx = cv2.Sobel(smooth, cv2.CV_32F, 1, 0).reshape(img.shape)
+    gy = cv2.Sobel(smooth, cv2.CV_32F, 0, 1).reshape(img.shape)
+    return gx, gy
+
+
+def _along(gx, gy, points, normals):
+    """max over channels of |gradient . normal| (float32) sampled at ``points`` (N, S, 2),
+    ``normals`` (N, 1 or S, 2)."""
+    mx, my = points[..., 0].astype(np.float32), points[..., 1].astype(np.float32)
+    sx = cv2.remap(gx, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    sy = cv2.remap(gy, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    nx, ny = normals[..., 0].astype(np.float32), normals[..., 1].astype(np.float32)
+    if sx.ndim == 2:
+        return np.abs(sx * nx + sy * ny)
+    return np.maximum.reduce([np.abs(sx[..., c] * nx + sy[..., c] * ny)
+                              for c in range(sx.shape[2])])
+
+
+def _peak(strength, offsets):
+    """Sub-sample offset of each row's strongest sample and its strength; NaN offsets where
+    the peak is at an end of the search (no edge inside it)."""
+    best = np.argmax(strength, axis=1)
+    rows = np.arange(len(strength))
+    peak = strength[rows, best]
+    inside = (best > 0) & (best < strength.shape[1] - 1)
+    b = np.clip(best, 1, strength.shape[1] - 2)
+    lo, mid, hi = strength[rows, b - 1], strength[rows, b], strength[rows, b + 1]
+    curve = lo - 2.0 * mid + hi
+    delta = np.where(curve < 0, 0.5 * (lo - hi) / np.where(curve < 0, curve, -1.0), 0.0)
+    step = offsets[1] - offsets[0]
+    return np.where(inside, offsets[b] + np.clip(delta, -0.5, 0.5) * step, np.nan), peak
+
+
+def edge_points(image, mask, max_points=400, min_fraction=0.15, blur_sigma=1.0):
+    """Edge points of ``image`` inside ``mask`` (uint8, same size): (points (N, 2) x, y px
+    to sub-pixel, unit normals (N, 2), strengths (N,)), the strongest spread evenly over the
+    region; at most ``max_points``, none weaker than ``min_fraction`` of the strongest."""
+    gx, gy = colour_gradients(image, blur_sigma)
+    magnitude = np.sqrt(gx ** 2 + gy ** 2)
+    channel = np.argmax(magnitude, axis=2)[..., None]
+    dx = np.take_along_axis(gx, channel, 2)[..., 0]
+    dy = np.take_along_axis(gy, channel, 2)[..., 0]
+    strength = np.take_along_axis(magnitude, channel, 2)[..., 0]
+    ys, xs = np.nonzero((mask > 0) & (strength > 0))
+    if not len(xs):
+        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)
+    s = strength[ys, xs]
+    keep = s >= min_fraction * s.max()
+    xs, ys, s = xs[keep], ys[keep], s[keep]
+    normals = np.stack([dx[ys, xs], dy[ys, xs]], axis=1) / s[:, None]
+    points = np.stack([xs, ys], axis=1).astype(np.float64)
+    # Non-maximum suppression along the normal, then the sub-pixel position of the ridge.
+    offsets = np.arange(-1.0, 1.0 + SAMPLE_STEP / 2, SAMPLE_STEP)   # as the search samples
+    profile = _along(gx, gy, points[:, None, :] + offsets[None, :, None] * normals[:, None, :],
+                     normals[:, None, :])
+    shift, _ = _peak(profile, offsets)
+    ridge = np.abs(np.nan_to_num(shift, nan=1.0)) <= 0.5     # the ridge is at this pixel
+    points = points[ridge] + shift[ridge, None] * normals[ridge]
+    normals, s = normals[ridge], s[ridge]
+    if len(points) > max_points:     # evenly over the region (raster order), not the top N
+        pick = np.linspace(0, len(points) - 1, max_points).round().astype(int)
+        points, normals, s = points[pick], normals[pick], s[pick]
+    return points, normals, s
+
+
+def _solve(points, normals, targets, weights):
+    """Weighted least-squares similarity minimising the normal distances to ``targets``."""
+    centre = np.average(points, axis=0, weights=weights)
+    p = points - centre
+    nx, ny = normals[:, 0], normals[:, 1]
+    jac = np.stack([nx * p[:, 0] + ny * p[:, 1], ny * p[:, 0] - nx * p[:, 1], nx, ny], axis=1)
+    rhs = np.sum(normals * targets, axis=1)
+    wj = jac * weights[:, None]
+    a, b, tx, ty = np.linalg.solve(wj.T @ jac + 1e-9 * np.eye(4), wj.T @ rhs)
+    rot = np.array([[a, -b], [b, a]])
+    return np.hstack([rot, (np.array([tx, ty]) - rot @ centre)[:, None]])
+
+
+def _distances(points, normals, gx, gy, origin, warp, radius):
+    """Normal distance (px, NaN: no edge within ``radius``) from each moved point to the
+    strongest edge along its moved normal; the moved points and normals."""
+    offsets = np.arange(-radius, radius + SAMPLE_STEP / 2, SAMPLE_STEP)
+    moved = points @ warp[:, :2].T + warp[:, 2]
+    rot = normals @ warp[:, :2].T
+    rot /= np.linalg.norm(rot, axis=1, keepdims=True)
+    samples = moved[:, None, :] - origin + offsets[None, :, None] * rot[:, None, :]
+    strength = _along(gx, gy, samples, rot[:, None, :])
+    return _peak(strength, offsets)[0], moved, rot
+
+
+def gradient_pyramid(image, origin, levels=LEVELS):
+    """Per level, coarse to fine: (factor, gx, gy, origin, radii) of ``image`` (whose pixel
+    (0, 0) is ``origin`` in the points' frame) reduced ``factor`` times (a power of 2)."""
+    pyramid, img = [], np.asarray(image)
+    reduced = {1: img}
+    for factor in sorted({f for f, _ in levels}):
+        if factor > 1:
+            reduced[factor] = img = cv2.pyrDown(img)
+    for factor, radii in levels:
+        gx, gy = colour_gradients(reduced[factor])
+        pyramid.append((factor, gx, gy, np.asarray(origin, float) / factor, radii))
+    return pyramid
+
+
+def register(points, normals, pyramid, warp):
+    """Fit the similarity that puts ``points`` (with ``normals``) on the edges of the
+    ``pyramid`` (:func:`gradient_pyramid`), coarse to fine, starting from ``warp``.  Returns
+    (warp, inlier fraction, rms of the inliers' normal distances in px) or None when too few
+    edges were found to fit."""
+    warp = np.asarray(warp, np.float64).copy()
+    for factor, gx, gy, origin, radii in pyramid:
+        pts = points / factor
+        warp[:, 2] /= factor
+        # The last radius again until the fit settles (at most MAX_SETTLE more passes).
+        for radius in radii + (radii[-1],) * MAX_SETTLE:
+            d, moved, rot = _distances(pts, normals, gx, gy, origin, warp, radius)
+            # Tukey's biweight on the normal distance, the width of the search as its scale.
+            u = np.nan_to_num(d / radius, nan=1.0)
+            weights = np.where(np.abs(u) < 1.0, (1.0 - u ** 2) ** 2, 0.0)
+            if np.count_nonzero(weights) < 8:
+                return None
+            targets = moved + np.nan_to_num(d)[:, None] * rot
+            update = _solve(moved, rot, targets, weights)
+            warp = update @ np.vstack([warp, [0.0, 0.0, 1.0]])
+            if radius == radii[-1] and np.max(np.abs(moved @ update[:, :2].T + update[:, 2]
+                                                     - moved)) < SETTLED_PX:
+                break
+        warp[:, 2] *= factor
+    factor, gx, gy, origin, radii = pyramid[-1]
+    warp_here = warp.copy()
+    warp_here[:, 2] /= factor
+    d = _distances(points / factor, normals, gx, gy, origin, warp_here, radii[-1])[0] * factor
+    inliers = np.abs(np.nan_to_num(d, nan=np.inf)) <= INLIER_PX
+    rms = float(np.sqrt(np.mean(d[inliers] ** 2))) if inliers.any() else float('inf')
+    return warp, float(inliers.mean()), rms
