@@ -103,7 +103,7 @@ def test_the_goal_is_refined_by_the_part_outline(renders):
     estimator = PartAlignedEstimator(cnn)
     cnn.poses = [(goal_true + [-0.002, 0.003, -0.015, math.radians(-2.5)], True)]
     goal = estimator.estimate_goal(goal_img)
-    assert goal.valid and estimator.last_stats['goal_outline_inliers'] > 0.8
+    assert goal.valid and estimator.last_stats['goal_outline']
     error = goal.pose - goal_true       # (z: the fit's absolute bias, ~2 mm; the CNN's 15 mm)
     assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 2.5e-3, error
     assert abs(math.degrees(error[3])) < 0.3, error

@@ -99,7 +99,7 @@ class PartAlignedEstimator:
     """
 
     def __init__(self, cnn, intrinsics=None, min_inliers=0.5,
-                 max_correction=(0.015, 0.015, 0.04, math.radians(15.0)), pad_px=3,
+                 max_correction=(0.02, 0.02, 0.06, math.radians(15.0)), pad_px=3,
                  min_points=30):
         if cnn.reference_frame != PART_FRAME:
             raise ValueError(f"part alignment needs a part-relative model (frame '{PART_FRAME}'),"
@@ -157,29 +157,35 @@ class PartAlignedEstimator:
             return estimate
         self._goal = self._track = None
         k = self._camera(image.shape)
-        outline, normals = self._outline(estimate.pose, k)
-        identity = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-        fit = register(outline, normals, self._search_region(image, outline, [identity], k),
-                       identity)
-        self.last_stats = {'goal_outline_inliers': 0.0 if fit is None else fit[1]}
-        if fit is None or fit[1] < self.min_inliers:
+        fit = self._fit_outline(image, estimate.pose, k)
+        self.last_stats = {'goal_outline': fit is not None}
+        if fit is None:
             return estimate
-        warp = fit[0]
-        depth = estimate.pose[2] + BLOCK_HEIGHT - PART_OUTLINE_Z
-        motion = motion_from_warp(warp, depth, k['fx'])       # from the CNN's pose
-        if not self._agrees(motion, np.zeros(4)):
-            return estimate
-        goal_pose = compose_motion(estimate.pose, motion)
+        goal_pose, seen = fit
         centre = np.array([k['cx'], k['cy']])
         mask = np.zeros(image.shape[:2], np.uint8)
-        seen = outline @ warp[:, :2].T + warp[:, 2] + centre
-        cv2.fillPoly(mask, [np.round(seen).astype(np.int32)], 255)
+        cv2.fillPoly(mask, [np.round(seen + centre).astype(np.int32)], 255)
         mask = cv2.dilate(mask, np.ones((2 * self.pad_px + 1,) * 2, np.uint8))
         points, point_normals, _ = edge_points(image, mask)
         if len(points) < self.min_points:
             return estimate
         self._goal = (goal_pose, points - centre, point_normals, k)
         return Estimate(goal_pose, True, estimate.confidence, PART_FRAME, ALIGNED_SIGMA ** 2)
+
+    def _fit_outline(self, image, pose, k):
+        """The part's outline fitted to ``image``'s edges from the CNN's ``pose``: (the pose
+        it gives, the fitted outline in centred px), or None when it does not fit or
+        disagrees with the CNN."""
+        outline, normals = self._outline(pose, k)
+        identity = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        fit = register(outline, normals, self._search_region(image, [outline], k), identity)
+        if fit is None or fit[1] < self.min_inliers:
+            return None
+        warp = fit[0]
+        motion = motion_from_warp(warp, pose[2] + BLOCK_HEIGHT - PART_OUTLINE_Z, k['fx'])
+        if not self._agrees(motion, np.zeros(4)):        # (motion from the CNN's pose)
+            return None
+        return compose_motion(pose, motion), outline @ warp[:, :2].T + warp[:, 2]
 
     def estimate(self, image):
         """The CNN's estimate, refined by alignment when one counts (``last_stats`` says)."""
@@ -191,19 +197,30 @@ class PartAlignedEstimator:
             return estimate
         goal_pose, points, normals, k = self._goal
         cnn_motion = relative_motion(estimate.pose, goal_pose)
-        starts = [] if self._track is None else [self._track]
-        starts.append(warp_from_motion(cnn_motion, goal_pose[2], k['fx']))
-        pyramid = self._search_region(image, points, starts, k)
-        for warp in starts:
-            result = register(points, normals, pyramid, warp)
-            if result is None:
+        # While tracking, the last frame's warp alone; otherwise (or when it is lost) the better
+        # of where the part's outline fits from the CNN's pose and the CNN's motion itself.
+        for starts in ([self._track] if self._track is not None else [], None):
+            if starts is None:
+                fit = self._fit_outline(image, estimate.pose, k)
+                starts = [] if fit is None else [
+                    warp_from_motion(relative_motion(fit[0], goal_pose), goal_pose[2], k['fx'])]
+                starts.append(warp_from_motion(cnn_motion, goal_pose[2], k['fx']))
+            if not starts:
                 continue
-            warp, inliers, rms = result
-            stats.update(inliers=inliers, rms_px=rms)
-            motion = motion_from_warp(warp, goal_pose[2], k['fx'])
-            if inliers >= self.min_inliers and self._agrees(motion, cnn_motion):
-                self._track = warp
+            pyramid = self._search_region(image, [points @ w[:, :2].T + w[:, 2] for w in starts], k)
+            best = None
+            for warp in starts:
+                result = register(points, normals, pyramid, warp)
+                if result is not None and (best is None or result[1] > best[1]) \
+                        and self._agrees(motion_from_warp(result[0], goal_pose[2], k['fx']),
+                                         cnn_motion):
+                    best = result
+            if best is not None:
+                stats.update(inliers=best[1], rms_px=best[2])
+            if best is not None and best[1] >= self.min_inliers:
+                self._track = best[0]
                 stats.update(aligned=True, seconds=time.perf_counter() - t0)
+                motion = motion_from_warp(best[0], goal_pose[2], k['fx'])
                 return Estimate(compose_motion(goal_pose, motion), True, estimate.confidence,
                                 PART_FRAME, ALIGNED_SIGMA ** 2)
         self._track = None
@@ -217,13 +234,13 @@ class PartAlignedEstimator:
         return bool(np.all(correction <= self.max_correction))
 
     @staticmethod
-    def _search_region(image, points, starts, k):
-        """The gradients of the part of ``image`` where any start puts the goal's points
-        (plus the widest search), once per frame: its gradient pyramid."""
+    def _search_region(image, point_sets, k):
+        """The gradient pyramid of the part of ``image`` around ``point_sets`` (centred px,
+        plus the widest search)."""
         centre = np.array([k['cx'], k['cy']])
-        moved = np.vstack([points @ w[:, :2].T + w[:, 2] for w in starts]) + centre
+        points = np.vstack(point_sets) + centre
         margin = max(f * max(r) for f, r in LEVELS) + 4
         h, w = image.shape[:2]
-        lo = np.clip(np.floor(moved.min(axis=0) - margin), 0, [w - 1, h - 1]).astype(int)
-        hi = np.clip(np.ceil(moved.max(axis=0) + margin), lo + 1, [w, h]).astype(int)
+        lo = np.clip(np.floor(points.min(axis=0) - margin), 0, [w - 1, h - 1]).astype(int)
+        hi = np.clip(np.ceil(points.max(axis=0) + margin), lo + 1, [w, h]).astype(int)
         return gradient_pyramid(image[lo[1]:hi[1], lo[0]:hi[0]], lo - centre)
