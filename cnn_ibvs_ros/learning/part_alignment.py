@@ -1,21 +1,27 @@
-"""The CNN's estimate refined by aligning the part in the goal image with the current image.
+"""The CNN's estimate refined by registering the part's edges in the goal and current images.
 
 The network is good to a few millimetres from anywhere in its range, but no better: the part
 is ~27 px wide at its 160x120 input, so z (the part's apparent size) is the weakest axis.
 :class:`PartAlignedEstimator` keeps the CNN as the coarse stage and for validity, and adds a
-fine stage at full resolution: the goal image's part region (where the CNN's goal pose puts
-the part's bounding box) is aligned with the current image by ECC (OpenCV's
-``findTransformECC``, enhanced correlation coefficient, on gradient magnitude so that a
-change of the part's or platform's colour does not flip the edges), starting from the motion
-the two CNN estimates imply, or from the last frame's alignment while it holds.  Looking
-straight down at the part's top face, a 4-DOF camera motion is a 2-D similarity of the image
-(scale = depth ratio, rotation = Rz, shift = x, y at the goal's depth), so the aligned warp
-is the relative motion m of the current camera from the goal camera, and the estimate is the
-goal's CNN pose composed with m: e = r_c - r* is then m, measured on the part itself.
+fine stage at full resolution, on edges (where they are, not their contrast or polarity, so a
+new light or colour changes little; :mod:`~cnn_ibvs_ros.learning.edge_registration`):
 
-An alignment counts only when its correlation is at least ``min_correlation`` and it agrees
-with the CNN within ``max_correction`` (what the CNN's own errors can explain); otherwise the
-CNN's estimate goes out unchanged.  The CNN's validity decides validity either way.
+- Goal: the part's outline (:data:`~cnn_ibvs_ros.simulation.sim.PART_OUTLINE`, its top face)
+  is fitted to the goal image's edges from the CNN's goal pose.  That refines the goal pose,
+  and the fitted outline (plus ``pad_px``) is where the goal's edge points are taken: the
+  part's outline and its own features, not the platform or the shadows around it.
+- Each frame: those points are registered onto the current image by a 2-D similarity,
+  starting from the last frame's while tracking, otherwise from the better of where the
+  outline fits the current image and the motion the two CNN estimates imply.  Looking
+  straight down at the part's top face, a 4-DOF camera motion is a 2-D similarity of the
+  image (scale = depth ratio, rotation = Rz, shift = x, y at the goal's depth), so the warp
+  is the motion m of the current camera from the goal camera, and the estimate is the goal
+  pose composed with m: e = r_c - r* is then m, measured on the part itself.
+
+An alignment counts only when at least ``min_inliers`` of the goal's points lie on an edge
+(within 1 px) and it agrees with the CNN within ``max_correction`` (what the CNN's own errors
+can explain); otherwise the CNN's estimate goes out unchanged.  The CNN's validity decides
+validity either way.
 """
 import math
 import time
@@ -89,12 +95,12 @@ class PartAlignedEstimator:
     intrinsics: fx, fy, cx, cy, width, height of the camera (default: the simulator's; other
         image sizes are the same camera resized).  Rectified images, square pixels (fx is
         used for both axes).
-    min_correlation: least ECC correlation (0..1) of an alignment that counts.
+    min_inliers: least fraction (0..1) of the goal's edge points (and of the outline's
+        points, for the outline fits) within 1 px of an edge for a fit that counts.
     max_correction: largest difference (m, m, m, rad) between an alignment and the CNN's
-        estimate that counts (the CNN's errors: a few mm in x, y, ~1-3 cm in z, degrees in rz).
-    pad_px: margin (px) around the part's projected bounding box in both images.
-    search_px: extra margin (px) of the current image's search region.
-    max_iterations: ECC iterations per alignment.
+        estimate that counts (the CNN's errors: a few mm in x, y, ~1-5 cm in z, degrees in rz).
+    pad_px: margin (px) around the fitted outline where the goal's edge points are taken.
+    min_points: fewest goal edge points to align with (fewer: the CNN alone).
     Every other attribute (``device``, ``input_size``, ``min_confidence``...) is the CNN's.
     """
 

@@ -280,7 +280,8 @@ def add_arguments(parser):
                         'nominal): ' + '; '.join(f'{k}: {v}' for k, v in SCENARIO_HELP.items()))
     parser.add_argument('--methods', type=_methods, default=['cnn'],
                         help="estimators to run each trial with, comma separated: cnn (the "
-                             "network), orb (the classical baseline) (default: cnn)")
+                             "network), cnn_aligned (the network refined by edge registration, "
+                             "part-relative models), orb (the classical baseline) (default: cnn)")
     parser.add_argument('--trials', type=int, default=5,
                         help='random starts per scenario and method (default 5)')
     parser.add_argument('--seed', type=int, default=0, help='seed of the goals and starts (default 0)')
