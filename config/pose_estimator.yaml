@@ -14,7 +14,9 @@
                             # scheduling); without permission (docs/safety.md) a warning, normal scheduling
     goal_image_path: ''     # PNG/JPEG used as the goal image; '' = no goal until one is given
     min_confidence: 0.5     # estimates whose part-in-view confidence is below this are invalid
-    method: cnn             # cnn (the network) | orb (classical baseline: ORB + RANSAC vs the goal image)
+    method: cnn_aligned     # cnn (the network alone; the node's default, any model) | cnn_aligned
+                            # (the network refined by edge registration; part-relative models,
+                            # as the shipped one) | orb (classical baseline: ORB + RANSAC vs the goal image)
     orb_part_check: true    # method orb: refuse ORB estimates when the CNN sees no (whole) part
     orb_goal_depth: 0.31    # method orb: goal camera's distance to the platform plane (m)
     part_frame: part        # TF frame of the estimated part (<camera frame> -> part on /tf); '' = none

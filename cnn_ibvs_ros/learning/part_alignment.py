@@ -95,8 +95,11 @@ class PartAlignedEstimator:
     intrinsics: fx, fy, cx, cy, width, height of the camera (default: the simulator's; other
         image sizes are the same camera resized).  Rectified images, square pixels (fx is
         used for both axes).
-    min_inliers: least fraction (0..1) of the goal's edge points (and of the outline's
-        points, for the outline fits) within 1 px of an edge for a fit that counts.
+    min_inliers: least fraction (0..1) of the goal's edge points within 1 px of an edge for
+        an alignment that counts.
+    min_outline_inliers: the same for a fit of the part's outline (a goal refinement, or a
+        start): on rendered pairs, right fits had >= 0.91 (1st percentile of 278), wrong ones
+        (a turned outline on the part's other edges) mostly 0.2-0.7.
     max_correction: largest difference (m, m, m, rad) between an alignment and the CNN's
         estimate that counts (the CNN's errors: a few mm in x, y, ~1-5 cm in z, degrees in rz).
     pad_px: margin (px) around the fitted outline where the goal's edge points are taken.
@@ -104,17 +107,19 @@ class PartAlignedEstimator:
     Every other attribute (``device``, ``input_size``, ``min_confidence``...) is the CNN's.
     """
 
-    def __init__(self, cnn, intrinsics=None, min_inliers=0.5,
+    def __init__(self, cnn, intrinsics=None, min_inliers=0.5, min_outline_inliers=0.9,
                  max_correction=(0.02, 0.02, 0.06, math.radians(15.0)), pad_px=3,
                  min_points=30):
         if cnn.reference_frame != PART_FRAME:
             raise ValueError(f"part alignment needs a part-relative model (frame '{PART_FRAME}'),"
                              f" got frame '{cnn.reference_frame}'")
-        if not 0.0 < min_inliers < 1.0:
-            raise ValueError(f'min_inliers must be in (0, 1), got {min_inliers}')
+        for name, value in (('min_inliers', min_inliers), ('min_outline_inliers', min_outline_inliers)):
+            if not 0.0 < value < 1.0:
+                raise ValueError(f'{name} must be in (0, 1), got {value}')
         self.cnn = cnn
         self.intrinsics = dict(intrinsics) if intrinsics is not None else default_intrinsics()
         self.min_inliers = float(min_inliers)
+        self.min_outline_inliers = float(min_outline_inliers)
         self.max_correction = np.asarray(max_correction, float)
         self.pad_px = int(pad_px)
         self.min_points = int(min_points)
@@ -185,7 +190,7 @@ class PartAlignedEstimator:
         outline, normals = self._outline(pose, k)
         identity = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
         fit = register(outline, normals, self._search_region(image, [outline], k), identity)
-        if fit is None or fit[1] < self.min_inliers:
+        if fit is None or fit[1] < self.min_outline_inliers:
             return None
         warp = fit[0]
         motion = motion_from_warp(warp, pose[2] + BLOCK_HEIGHT - PART_OUTLINE_Z, k['fx'])

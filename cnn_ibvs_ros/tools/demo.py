@@ -328,7 +328,8 @@ def _run(args):
     plan = [(trial, method) for scenario in scenarios
             for trial in draw_scenario_trials(scenario, args.trials, args.seed, part, ranges)
             for method in args.methods]
-    params = {'pose_estimator': {'use_sim_time': True, 'model_path': args.model},
+    params = {'pose_estimator': {'use_sim_time': True, 'model_path': args.model,
+                                 'method': args.methods[0]},     # (each trial sets its own)
               'servo_controller': {'use_sim_time': True}}
     for node, param, value in args.set:
         params.setdefault(node, {})[param] = value

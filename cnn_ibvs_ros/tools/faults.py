@@ -554,8 +554,9 @@ def _parameters(args):
     import yaml
     controller = dict(controller_parameters(args.model), use_sim_time=True)
     estimator = {'use_sim_time': True, 'model_path': args.model}
-    if controller['reference_frame'] == 'part':   # the faults are under test, not the CNN's z:
-        estimator['method'] = 'cnn_aligned'       # the method that converges in the nominal scene
+    # The faults are under test, not the CNN's z: the method that converges in the nominal scene
+    # (cnn_aligned, the shipped config's, needs a part-relative model).
+    estimator['method'] = 'cnn_aligned' if controller['reference_frame'] == 'part' else 'cnn'
     params = {'pose_estimator': estimator, 'servo_controller': controller}
     for text in args.set:
         key, _, value = text.partition('=')
