@@ -97,9 +97,10 @@ class PartAlignedEstimator:
         used for both axes).
     min_inliers: least fraction (0..1) of the goal's edge points within 1 px of an edge for
         an alignment that counts.
-    min_outline_inliers: the same for a fit of the part's outline (a goal refinement, or a
-        start): on rendered pairs, right fits had >= 0.91 (1st percentile of 278), wrong ones
-        (a turned outline on the part's other edges) mostly 0.2-0.7.
+    min_outline_inliers: the same for the fit of the part's outline that refines the goal:
+        on rendered pairs, right fits had >= 0.91 (1st percentile of 278), wrong ones (a
+        turned outline on the part's other edges) mostly 0.2-0.7.  (A fit on a current frame
+        is only a start and counts from ``min_inliers``: the goal's points must fit after it.)
     max_correction: largest difference (m, m, m, rad) between an alignment and the CNN's
         estimate that counts (the CNN's errors: a few mm in x, y, ~1-5 cm in z, degrees in rz).
     pad_px: margin (px) around the fitted outline where the goal's edge points are taken.
@@ -168,7 +169,7 @@ class PartAlignedEstimator:
             return estimate
         self._goal = self._track = None
         k = self._camera(image.shape)
-        fit = self._fit_outline(image, estimate.pose, k)
+        fit = self._fit_outline(image, estimate.pose, k, self.min_outline_inliers)
         self.last_stats = {'goal_outline': fit is not None}
         if fit is None:
             return estimate
@@ -183,14 +184,14 @@ class PartAlignedEstimator:
         self._goal = (goal_pose, points - centre, point_normals, k)
         return Estimate(goal_pose, True, estimate.confidence, PART_FRAME, ALIGNED_SIGMA ** 2)
 
-    def _fit_outline(self, image, pose, k):
+    def _fit_outline(self, image, pose, k, min_inliers):
         """The part's outline fitted to ``image``'s edges from the CNN's ``pose``: (the pose
-        it gives, the fitted outline in centred px), or None when it does not fit or
-        disagrees with the CNN."""
+        it gives, the fitted outline in centred px), or None when fewer than ``min_inliers``
+        of its points are on an edge or it disagrees with the CNN."""
         outline, normals = self._outline(pose, k)
         identity = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
         fit = register(outline, normals, self._search_region(image, [outline], k), identity)
-        if fit is None or fit[1] < self.min_outline_inliers:
+        if fit is None or fit[1] < min_inliers:
             return None
         warp = fit[0]
         motion = motion_from_warp(warp, pose[2] + BLOCK_HEIGHT - PART_OUTLINE_Z, k['fx'])
@@ -212,7 +213,8 @@ class PartAlignedEstimator:
         # of where the part's outline fits from the CNN's pose and the CNN's motion itself.
         for starts in ([self._track] if self._track is not None else [], None):
             if starts is None:
-                fit = self._fit_outline(image, estimate.pose, k)
+                # (a start only: the goal's points must still fit, so min_inliers will do)
+                fit = self._fit_outline(image, estimate.pose, k, self.min_inliers)
                 starts = [] if fit is None else [
                     warp_from_motion(relative_motion(fit[0], goal_pose), goal_pose[2], k['fx'])]
                 starts.append(warp_from_motion(cnn_motion, goal_pose[2], k['fx']))
