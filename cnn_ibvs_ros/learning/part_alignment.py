@@ -38,6 +38,24 @@ from cnn_ibvs_ros.simulation.sim import BLOCK_HEIGHT, PART_OUTLINE, PART_OUTLINE
 
 # Points on the part's plane (m, heading frame) through which motions and warps are converted.
 _PLANE_POINTS = np.array([[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03], [0.0, 0.0]])
+
+
+def _sample_outline(corners, spacing, z):
+    """Points every ~``spacing`` along the closed counter-clockwise polygon ``corners`` (at
+    height ``z``) and their outward normals, (P, 3) each."""
+    points, normals = [], []
+    for start, edge in zip(corners, np.roll(corners, -1, axis=0) - corners):
+        length = float(np.linalg.norm(edge))
+        n = max(int(length / spacing), 1)
+        points.append(start + ((np.arange(n) + 0.5) / n)[:, None] * edge)
+        normals.append(np.repeat([[edge[1] / length, -edge[0] / length]], n, axis=0))
+    points, normals = np.vstack(points), np.vstack(normals)
+    return (np.hstack([points, np.full((len(points), 1), z)]),
+            np.hstack([normals, np.zeros((len(normals), 1))]))
+
+
+# The part's outline, sampled once: the goal's and each frame's outline fit project it.
+_OUTLINE_POINTS, _OUTLINE_NORMALS = _sample_outline(PART_OUTLINE, 0.0005, PART_OUTLINE_Z)
 # Expected error of an aligned estimate (m, m, m, rad): its published variances.
 ALIGNED_SIGMA = np.array([0.3e-3, 0.3e-3, 1.0e-3, math.radians(0.2)])
 
@@ -140,21 +158,12 @@ class PartAlignedEstimator:
         k = self.intrinsics
         return k if (w, h) == (k['width'], k['height']) else scale_intrinsics(k, w, h)
 
-    def _outline(self, pose, k):
-        """The part's outline seen from ``pose``: points every ~0.5 mm and their outward
-        normals, centred pixels."""
-        corners = PART_OUTLINE
-        edges = np.roll(corners, -1, axis=0) - corners
-        lengths = np.linalg.norm(edges, axis=1)
-        pts, out = [], []
-        for start, edge, length in zip(corners, edges, lengths):
-            t = (np.arange(int(length / 0.0005)) + 0.5) / int(length / 0.0005)
-            pts.append(start + t[:, None] * edge)
-            out.append(np.repeat([[edge[1], -edge[0]]], len(t), axis=0) / length)  # (ccw)
-        pts, out = np.vstack(pts), np.vstack(out)
-        z = np.full((len(pts), 1), PART_OUTLINE_Z)
-        uv, tip = (project_part_points(np.hstack([p, z]), np.asarray(pose)[None], k)[0]
-                   for p in (pts, pts + 0.001 * out))
+    @staticmethod
+    def _outline(pose, k):
+        """The part's outline seen from ``pose``: its points (every ~0.5 mm) and their
+        outward normals, centred pixels."""
+        uv, tip = (project_part_points(p, np.asarray(pose)[None], k)[0]
+                   for p in (_OUTLINE_POINTS, _OUTLINE_POINTS + 0.001 * _OUTLINE_NORMALS))
         normals = tip - uv
         centre = np.array([k['cx'], k['cy']])
         return uv - centre, normals / np.linalg.norm(normals, axis=1, keepdims=True)
