@@ -6,6 +6,7 @@ import pytest
 
 from cnn_ibvs_ros.core.estimate import PART_FRAME, Estimate
 from cnn_ibvs_ros.learning.classical import default_intrinsics
+from cnn_ibvs_ros.learning import part_alignment
 from cnn_ibvs_ros.learning.geometric_augment import project_part_corners
 from cnn_ibvs_ros.learning.part_alignment import (ALIGNED_SIGMA, PartAlignedEstimator, compose_motion,
                                                   motion_from_warp, relative_motion,
@@ -78,6 +79,10 @@ def renders():
         sim.close()
 
 
+def _motion_error(estimate, goal, cur_true, goal_true):
+    return relative_motion(estimate.pose, goal.pose) - relative_motion(cur_true, goal_true)
+
+
 def test_alignment_recovers_the_motion_the_cnn_gets_wrong(renders):
     (goal_img, cur_img), (goal_true, cur_true) = renders
     cnn = StubCNN()
@@ -90,7 +95,7 @@ def test_alignment_recovers_the_motion_the_cnn_gets_wrong(renders):
         estimate = estimator.estimate(cur_img)
         assert estimator.last_stats['aligned'] and estimator.last_stats['inliers'] > 0.9
         # what the servo acts on: r_c - r*, the motion from the goal
-        error = relative_motion(estimate.pose, goal.pose) - relative_motion(cur_true, goal_true)
+        error = _motion_error(estimate, goal, cur_true, goal_true)
         assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
         assert abs(math.degrees(error[3])) < 0.3, error
         assert estimate.valid and estimate.frame == PART_FRAME
@@ -130,6 +135,57 @@ def test_the_cnn_decides_validity_and_disagreement_keeps_its_estimate(renders):
     goal_before = estimator._goal
     assert not estimator.estimate_goal(cur_img).valid   # a refused goal keeps the old one
     assert estimator._goal is goal_before
+
+
+def test_a_track_outlives_a_wild_cnn_but_not_an_invalid_one(renders):
+    """Once locked, the part's edges are followed frame to frame at full resolution: a CNN
+    gone wild (a new light) no longer breaks the lock, but an invalid CNN still ends it."""
+    (goal_img, cur_img), (goal_true, cur_true) = renders
+    cnn = StubCNN()
+    estimator = PartAlignedEstimator(cnn)
+    wild = cur_true + [0.015, -0.01, 0.05, math.radians(25.0)]   # beyond max_correction
+    cnn.poses = [(goal_true, True), (cur_true, True), (wild, True), (cur_true, False),
+                 (wild, True)]
+    goal = estimator.estimate_goal(goal_img)
+    estimator.estimate(cur_img)                     # acquired from the CNN's pose
+    assert estimator.last_stats['aligned']
+    calls = []
+    real_register = part_alignment.register
+
+    def spy(points, normals, pyramid, warp, max_settle):
+        calls.append([level[0] for level in pyramid])
+        return real_register(points, normals, pyramid, warp, max_settle)
+
+    part_alignment.register = spy
+    try:
+        estimate = estimator.estimate(cur_img)      # tracked, the wild CNN ignored
+    finally:
+        part_alignment.register = real_register
+    assert estimator.last_stats['aligned'] and calls == [[1]]     # full resolution, once
+    error = _motion_error(estimate, goal, cur_true, goal_true)
+    assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
+    estimate = estimator.estimate(cur_img)          # invalid: no estimate, the track dropped
+    assert not estimate.valid and not estimator.last_stats['aligned']
+    estimate = estimator.estimate(cur_img)          # acquiring again: the wild CNN refuses it
+    assert not estimator.last_stats['aligned']
+    np.testing.assert_array_equal(estimate.pose, wild)
+
+
+def test_a_lost_track_is_acquired_again(renders):
+    """A track that no longer fits (here: a start 15 px off) falls back to the acquisition."""
+    (goal_img, cur_img), (goal_true, cur_true) = renders
+    cnn = StubCNN()
+    estimator = PartAlignedEstimator(cnn)
+    cnn.poses = [(goal_true, True), (cur_true, True), (cur_true, True)]
+    goal = estimator.estimate_goal(goal_img)
+    estimator.estimate(cur_img)
+    warp = estimator._track[1].copy()
+    warp[:, 2] += [15.0, -10.0]
+    estimator._track = (None, warp)
+    estimate = estimator.estimate(cur_img)
+    assert estimator.last_stats['aligned'] and estimator.last_stats['inliers'] > 0.9
+    error = _motion_error(estimate, goal, cur_true, goal_true)
+    assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
 
 
 def test_a_base_frame_model_is_refused():

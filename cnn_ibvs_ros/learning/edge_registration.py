@@ -16,6 +16,8 @@ import numpy as np
 # wide at half resolution for the CNN's start, then narrowing so that nearby edges (the part's
 # own steps, shadows) do not compete.
 LEVELS = ((2, (8.0, 4.0, 2.0)), (1, (3.0, 2.0, 1.5)))
+# While tracking (a start within a few px): full resolution only, and fewer passes.
+TRACK_LEVELS, TRACK_SETTLE = ((1, (3.0, 1.5)),), 2
 SAMPLE_STEP = 0.5          # px between samples along a normal
 INLIER_PX = 1.0            # |normal distance| of an inlier after the last pass
 MAX_SETTLE, SETTLED_PX = 6, 0.02   # extra passes at the last radius; the move that is settled
@@ -130,17 +132,17 @@ def gradient_pyramid(image, origin, levels=LEVELS):
     return pyramid
 
 
-def register(points, normals, pyramid, warp):
+def register(points, normals, pyramid, warp, max_settle=MAX_SETTLE):
     """Fit the similarity that puts ``points`` (with ``normals``) on the edges of the
     ``pyramid`` (:func:`gradient_pyramid`), coarse to fine, starting from ``warp``.  Returns
     (warp, inlier fraction, rms of the inliers' normal distances in px) or None when too few
-    edges were found to fit."""
+    edges were found to fit.  ``max_settle``: most extra passes at each level's last radius."""
     warp = np.asarray(warp, np.float64).copy()
     for factor, gx, gy, origin, radii in pyramid:
         pts = points / factor
         warp[:, 2] /= factor
-        # The last radius again until the fit settles (at most MAX_SETTLE more passes).
-        for radius in radii + (radii[-1],) * MAX_SETTLE:
+        # The last radius again until the fit settles (at most max_settle more passes).
+        for radius in radii + (radii[-1],) * max_settle:
             d, moved, rot = _distances(pts, normals, gx, gy, origin, warp, radius)
             # Tukey's biweight on the normal distance, the width of the search as its scale.
             u = np.nan_to_num(d / radius, nan=1.0)

@@ -10,18 +10,25 @@ new light or colour changes little; :mod:`~cnn_ibvs_ros.learning.edge_registrati
   is fitted to the goal image's edges from the CNN's goal pose.  That refines the goal pose,
   and the fitted outline (plus ``pad_px``) is where the goal's edge points are taken: the
   part's outline and its own features, not the platform or the shadows around it.
-- Each frame: those points are registered onto the current image by a 2-D similarity,
-  starting from the last frame's while tracking, otherwise from the better of where the
-  outline fits the current image and the motion the two CNN estimates imply.  Looking
-  straight down at the part's top face, a 4-DOF camera motion is a 2-D similarity of the
-  image (scale = depth ratio, rotation = Rz, shift = x, y at the goal's depth), so the warp
-  is the motion m of the current camera from the goal camera, and the estimate is the goal
-  pose composed with m: e = r_c - r* is then m, measured on the part itself.
+- Each frame: those points are registered onto the current image by a 2-D similarity.
+  Looking straight down at the part's top face, a 4-DOF camera motion is a 2-D similarity of
+  the image (scale = depth ratio, rotation = Rz, shift = x, y at the goal's depth), so the
+  warp is the motion m of the current camera from the goal camera, and the estimate is the
+  goal pose composed with m: e = r_c - r* is then m, measured on the part itself.
+- Acquiring (no lock yet, or the lock lost): from where the part's outline fits the current
+  image from the CNN's pose, and from the CNN's motion at a few depths, each searched coarse
+  to fine and at full resolution alone (a wide search can lock onto the part's shadow or
+  base, a few % larger); the registration with the most of the goal's points on an edge
+  wins, if it agrees with the CNN within ``max_correction`` (what the CNN's own errors can
+  explain).
+- Tracking (locked): from the last two warps' motion continued, at full resolution only and
+  in a few passes (a third of the acquisition's cost), and no longer bound to the CNN, which
+  may go wild in a new light while the part's edges are still followed; the lock holds while
+  its inlier fraction stays within ``TRACK_INLIER_DROP`` of the acquisition's.
 
 An alignment counts only when at least ``min_inliers`` of the goal's points lie on an edge
-(within 1 px) and it agrees with the CNN within ``max_correction`` (what the CNN's own errors
-can explain); otherwise the CNN's estimate goes out unchanged.  The CNN's validity decides
-validity either way.
+(within 1 px); otherwise the CNN's estimate goes out unchanged.  The CNN's validity decides
+validity either way: an invalid frame goes out invalid and ends the lock.
 """
 import math
 import time
@@ -32,7 +39,8 @@ import numpy as np
 from cnn_ibvs_ros.core.estimate import PART_FRAME, Estimate
 from cnn_ibvs_ros.core.pose import wrap_angle
 from cnn_ibvs_ros.learning.classical import default_intrinsics, fit_similarity, scale_intrinsics
-from cnn_ibvs_ros.learning.edge_registration import LEVELS, edge_points, gradient_pyramid, register
+from cnn_ibvs_ros.learning.edge_registration import (
+    LEVELS, MAX_SETTLE, TRACK_LEVELS, TRACK_SETTLE, edge_points, gradient_pyramid, register)
 from cnn_ibvs_ros.learning.geometric_augment import project_part_points
 from cnn_ibvs_ros.simulation.sim import BLOCK_HEIGHT, PART_OUTLINE, PART_OUTLINE_Z
 
@@ -58,6 +66,13 @@ def _sample_outline(corners, spacing, z):
 _OUTLINE_POINTS, _OUTLINE_NORMALS = _sample_outline(PART_OUTLINE, 0.0005, PART_OUTLINE_Z)
 # Expected error of an aligned estimate (m, m, m, rad): its published variances.
 ALIGNED_SIGMA = np.array([0.3e-3, 0.3e-3, 1.0e-3, math.radians(0.2)])
+# Largest drop of the inlier fraction from the last acquisition that a tracked frame may show
+# (a track that drifts onto a wrong branch loses inliers; the acquisition then starts afresh).
+TRACK_INLIER_DROP = 0.1
+# The acquisition's search at full resolution alone (radii, px; most extra passes), and the
+# depths (m) added to the CNN's motion as starts (its z is its weakest axis).
+FINE_RADII, FINE_SETTLE = (4.0, 3.0, 2.0, 1.5), 12
+Z_HYPOTHESES = (0.0, -0.02, 0.02)
 
 
 def _rotation(angle):
@@ -119,8 +134,9 @@ class PartAlignedEstimator:
         on rendered pairs, right fits had >= 0.91 (1st percentile of 278), wrong ones (a
         turned outline on the part's other edges) mostly 0.2-0.7.  (A fit on a current frame
         is only a start and counts from ``min_inliers``: the goal's points must fit after it.)
-    max_correction: largest difference (m, m, m, rad) between an alignment and the CNN's
-        estimate that counts (the CNN's errors: a few mm in x, y, ~1-5 cm in z, degrees in rz).
+    max_correction: largest difference (m, m, m, rad) between an acquired alignment and the
+        CNN's estimate that counts (the CNN's errors: a few mm in x, y, ~1-5 cm in z, degrees
+        in rz); a tracked one is not compared.
     pad_px: margin (px) around the fitted outline where the goal's edge points are taken.
     min_points: fewest goal edge points to align with (fewer: the CNN alone).
     Every other attribute (``device``, ``input_size``, ``min_confidence``...) is the CNN's.
@@ -143,7 +159,8 @@ class PartAlignedEstimator:
         self.pad_px = int(pad_px)
         self.min_points = int(min_points)
         self._goal = None       # (CNN goal pose, edge points and normals (centred px), intrinsics)
-        self._track = None      # the last accepted alignment's warp (centred pixels)
+        self._track = None      # the last two accepted warps (centred px; the first may be None)
+        self._acquired_inliers = 0.0    # the inlier fraction of the last acquisition
         self.last_stats = {}
 
     def __getattr__(self, name):
@@ -218,36 +235,80 @@ class PartAlignedEstimator:
             return estimate
         goal_pose, points, normals, k = self._goal
         cnn_motion = relative_motion(estimate.pose, goal_pose)
-        # While tracking, the last frame's warp alone; otherwise (or when it is lost) the better
-        # of where the part's outline fits from the CNN's pose and the CNN's motion itself.
-        for starts in ([self._track] if self._track is not None else [], None):
-            if starts is None:
-                # (a start only: the goal's points must still fit, so min_inliers will do)
-                fit = self._fit_outline(image, estimate.pose, k, self.min_inliers)
-                starts = [] if fit is None else [
-                    warp_from_motion(relative_motion(fit[0], goal_pose), goal_pose[2], k['fx'])]
-                starts.append(warp_from_motion(cnn_motion, goal_pose[2], k['fx']))
-            if not starts:
-                continue
-            pyramid = self._search_region(image, [points @ w[:, :2].T + w[:, 2] for w in starts], k)
-            best = None
-            for warp in starts:
-                result = register(points, normals, pyramid, warp)
-                if result is not None and (best is None or result[1] > best[1]) \
-                        and self._agrees(motion_from_warp(result[0], goal_pose[2], k['fx']),
-                                         cnn_motion):
-                    best = result
-            if best is not None:
-                stats.update(inliers=best[1], rms_px=best[2])
-            if best is not None and best[1] >= self.min_inliers:
-                self._track = best[0]
-                stats.update(aligned=True, seconds=time.perf_counter() - t0)
-                motion = motion_from_warp(best[0], goal_pose[2], k['fx'])
-                return Estimate(compose_motion(goal_pose, motion), True, estimate.confidence,
-                                PART_FRAME, ALIGNED_SIGMA ** 2)
-        self._track = None
-        stats['seconds'] = time.perf_counter() - t0
-        return estimate
+        best = None
+        if self._track is not None:
+            # Tracking: from the last two warps' motion continued, and (the part's own edges
+            # followed frame to frame) not bound to the CNN, which may go wild in a new light.
+            best = self._align(image, [self._predicted_warp()], None, TRACK_LEVELS, TRACK_SETTLE)
+            if best is not None and best[1] < max(self.min_inliers,
+                                                  self._acquired_inliers - TRACK_INLIER_DROP):
+                best = None     # (fewer inliers than when acquired: a wrong branch, acquire)
+        if best is None:
+            best = self._acquire(image, estimate.pose)
+            self._acquired_inliers = best[1] if best is not None else 0.0
+        if best is not None:
+            stats.update(inliers=best[1], rms_px=best[2])
+        if best is None or best[1] < self.min_inliers:
+            self._track = None
+            stats['seconds'] = time.perf_counter() - t0
+            return estimate
+        self._track = (self._track[1] if self._track else None, best[0])
+        stats.update(aligned=True, seconds=time.perf_counter() - t0)
+        motion = motion_from_warp(best[0], goal_pose[2], k['fx'])
+        return Estimate(compose_motion(goal_pose, motion), True, estimate.confidence,
+                        PART_FRAME, ALIGNED_SIGMA ** 2)
+
+    def _acquire(self, image, cnn_pose):
+        """Acquiring (or the track lost): the alignment with the most inliers from where the
+        part's outline fits from the CNN's pose (a start only: the goal's points must still
+        fit after it, so min_inliers will do) and from the CNN's motion at a few depths."""
+        goal_pose, _, _, k = self._goal
+        motion = relative_motion(cnn_pose, goal_pose)
+        fit = self._fit_outline(image, cnn_pose, k, self.min_inliers)
+        starts = [] if fit is None else [
+            warp_from_motion(relative_motion(fit[0], goal_pose), goal_pose[2], k['fx'])]
+        starts += [warp_from_motion(motion + [0.0, 0.0, dz, 0.0], goal_pose[2], k['fx'])
+                   for dz in Z_HYPOTHESES]
+        return self._align(image, starts, motion, LEVELS, MAX_SETTLE, fine_too=True)
+
+    def _predicted_warp(self):
+        """The next frame's warp while tracking: the last one moved as from the one before."""
+        before, last = self._track
+        if before is None:
+            return last
+        last3, before3 = (np.vstack([w, [0.0, 0.0, 1.0]]) for w in (last, before))
+        return (last3 @ np.linalg.inv(before3) @ last3)[:2]
+
+    def _align(self, image, starts, cnn_motion, levels, max_settle, fine_too=False):
+        """The registration of the goal's points from the start warps ``starts`` with the most
+        inliers that agrees with the CNN's motion (if not None), (warp, inliers, rms px), or
+        None.  ``fine_too``: from each start also at full resolution alone."""
+        goal_pose, points, normals, k = self._goal
+        pyramid = self._search_region(image, [points @ w[:, :2].T + w[:, 2] for w in starts],
+                                      k, levels)
+        # A wide search can lock onto the part's shadow or base, a few % larger and offset:
+        # a search from the same start at full resolution, if it gets there, has more of the
+        # goal's points on an edge.
+        tries = [(pyramid, max_settle)]
+        if fine_too:
+            tries.append(([pyramid[-1][:4] + (FINE_RADII,)], FINE_SETTLE))
+        best = None
+        for warp in starts:
+            for levels_here, settle in tries:
+                best = self._better(best, register(points, normals, levels_here, warp, settle),
+                                    cnn_motion)
+        return best
+
+    def _better(self, best, result, cnn_motion):
+        """``result`` if it has more inliers than ``best`` and agrees with the CNN's motion
+        (if not None), else ``best``."""
+        goal_pose, _, _, k = self._goal
+        if result is None or (best is not None and result[1] <= best[1]):
+            return best
+        if cnn_motion is not None and not self._agrees(
+                motion_from_warp(result[0], goal_pose[2], k['fx']), cnn_motion):
+            return best
+        return result
 
     def _agrees(self, motion, cnn_motion):
         """Whether an alignment's ``motion`` is within ``max_correction`` of the CNN's."""
@@ -256,13 +317,13 @@ class PartAlignedEstimator:
         return bool(np.all(correction <= self.max_correction))
 
     @staticmethod
-    def _search_region(image, point_sets, k):
-        """The gradient pyramid of the part of ``image`` around ``point_sets`` (centred px,
-        plus the widest search)."""
+    def _search_region(image, point_sets, k, levels=LEVELS):
+        """The gradient pyramid (``levels``) of the part of ``image`` around ``point_sets``
+        (centred px, plus the widest search)."""
         centre = np.array([k['cx'], k['cy']])
         points = np.vstack(point_sets) + centre
-        margin = max(f * max(r) for f, r in LEVELS) + 4
+        margin = max(f * max(r) for f, r in levels) + 4
         h, w = image.shape[:2]
         lo = np.clip(np.floor(points.min(axis=0) - margin), 0, [w - 1, h - 1]).astype(int)
         hi = np.clip(np.ceil(points.max(axis=0) + margin), lo + 1, [w, h]).astype(int)
-        return gradient_pyramid(image[lo[1]:hi[1], lo[0]:hi[0]], lo - centre)
+        return gradient_pyramid(image[lo[1]:hi[1], lo[0]:hi[0]], lo - centre, levels)
