@@ -4,7 +4,9 @@ import math
 import cv2
 import numpy as np
 
-from cnn_ibvs_ros.learning.edge_registration import edge_points, gradient_pyramid, register
+from cnn_ibvs_ros.learning.edge_registration import (CHAMFER_CAP, chamfer_starts, colour_gradients,
+                                                     edge_points, gradient_pyramid,
+                                                     orientation_distances, register)
 
 SIZE = (200, 240)    # h, w
 
@@ -53,3 +55,41 @@ def test_nothing_to_register_on_is_none():
     points, normals, _ = edge_points(pattern(), np.full(SIZE, 255, np.uint8))
     flat = gradient_pyramid(np.full(SIZE + (3,), 90, np.uint8), origin=(0.0, 0.0))
     assert register(points, normals, flat, np.array([[1.0, 0, 0], [0, 1.0, 0]])) is None
+
+
+def test_orientation_distances_see_only_edges_of_their_orientation():
+    gx, gy = colour_gradients(pattern())
+    distances = orientation_distances(gx, gy)
+    # On the top edge (y = 59.5, gradient vertical: bin 3 of 6) at x = 125, far from any
+    # vertical edge (gradient horizontal: bin 0).
+    assert distances[3, 59:61, 125].min() == 0.0
+    assert distances[0, 60, 125] == CHAMFER_CAP
+
+
+def test_the_chamfer_search_finds_a_start_the_registration_cannot_reach():
+    goal = pattern()
+    points, normals, _ = edge_points(goal, np.full(SIZE, 255, np.uint8))
+    truth = similarity(1.08, 8.0, 9.0, -8.0)
+    current = cv2.warpAffine(pattern(colour=(40, 40, 120), background=(150, 160, 150)), truth,
+                             (SIZE[1], SIZE[0]), flags=cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_REPLICATE)
+    identity = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    pyramid = gradient_pyramid(current, origin=(0.0, 0.0))
+    fine = [pyramid[-1][:4] + ((4.0, 3.0, 2.0, 1.5),)]
+    moved_truth = points @ truth[:, :2].T + truth[:, 2]
+
+    def error(warp):
+        return np.max(np.linalg.norm(points @ warp[:, :2].T + warp[:, 2] - moved_truth, axis=1))
+
+    lost = register(points, normals, fine, identity, 12)        # from identity: out of reach
+    assert lost is None or error(lost[0]) > 2.0
+    factor, gx, gy, origin, _ = pyramid[0]
+    shifts = np.stack(np.meshgrid(*(np.arange(-12.0, 12.5, 3.0),) * 2), -1).reshape(-1, 2)
+    starts = chamfer_starts(points, normals, orientation_distances(gx, gy), factor, origin,
+                            identity, np.radians(np.arange(-10.0, 10.5, 2.5)),
+                            np.arange(0.88, 1.125, 0.04), shifts, keep=2)
+    assert len(starts) == 2 and min(error(w) for w in starts) < 8.0    # px, at the part's ends
+    # As the fine stage uses them: each refined, the one with the most inliers kept.
+    warp, inliers, _ = max((register(points, normals, fine, w, 12) for w in starts),
+                           key=lambda r: r[1])
+    assert inliers > 0.9 and error(warp) < 0.2

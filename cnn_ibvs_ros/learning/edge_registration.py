@@ -21,6 +21,8 @@ TRACK_LEVELS, TRACK_SETTLE = ((1, (3.0, 1.5)),), 2
 SAMPLE_STEP = 0.5          # px between samples along a normal
 INLIER_PX = 1.0            # |normal distance| of an inlier after the last pass
 MAX_SETTLE, SETTLED_PX = 6, 0.02   # extra passes at the last radius; the move that is settled
+# Chamfer search: edge orientations in this many bins (mod 180 deg); distances capped (px).
+ORIENTATION_BINS, CHAMFER_CAP = 6, 3.0
 
 
 def colour_gradients(image, blur_sigma=1.0):
@@ -163,3 +165,60 @@ def register(points, normals, pyramid, warp, max_settle=MAX_SETTLE):
     inliers = np.abs(np.nan_to_num(d, nan=np.inf)) <= INLIER_PX
     rms = float(np.sqrt(np.mean(d[inliers] ** 2))) if inliers.any() else float('inf')
     return warp, float(inliers.mean()), rms
+
+
+def orientation_distances(gx, gy, low=0.1, high=0.2):
+    """(ORIENTATION_BINS, H, W) float32: per orientation bin b, the distance (px, at most
+    CHAMFER_CAP) from each pixel to the nearest edge oriented in bin b or a neighbour of it.
+    Edges: Canny (hysteresis at ``low`` and ``high`` times the strongest) on the gradient of
+    the strongest channel at each pixel (:func:`colour_gradients`)."""
+    magnitude = np.sqrt(gx ** 2 + gy ** 2)
+    channel = np.argmax(magnitude, axis=2)[..., None]
+    dx, dy, strength = (np.take_along_axis(a, channel, 2)[..., 0] for a in (gx, gy, magnitude))
+    unit = 1000.0 / max(float(strength.max()), 1e-6)
+    edges = cv2.Canny((dx * unit).astype(np.int16), (dy * unit).astype(np.int16),
+                      low * 1000.0, high * 1000.0, L2gradient=True) > 0
+    bins = _orientation_bin(np.arctan2(dy, dx))
+    out = np.empty((ORIENTATION_BINS,) + strength.shape, np.float32)
+    for b in range(ORIENTATION_BINS):
+        near = edges & np.isin(bins, [(b - 1) % ORIENTATION_BINS, b, (b + 1) % ORIENTATION_BINS])
+        out[b] = np.minimum(cv2.distanceTransform((~near).astype(np.uint8), cv2.DIST_L2, 3),
+                            CHAMFER_CAP)
+    return out
+
+
+def _orientation_bin(angle):
+    return np.floor(np.mod(angle, np.pi) / np.pi * ORIENTATION_BINS).astype(int) % ORIENTATION_BINS
+
+
+def chamfer_starts(points, normals, distances, factor, origin, warp, rotations, scales, shifts,
+                   n_points=150, keep=2):
+    """Start warps for :func:`register` near ``warp``: ``warp`` followed by each rotation
+    (rad) and scale about the moved points' centre and each shift (px, (T, 2)), scored by the
+    mean distance of (up to ``n_points`` of) the moved points to an edge of their orientation
+    (``distances``: :func:`orientation_distances` of an image reduced ``factor`` times, whose
+    pixel (0, 0) is ``origin`` there).  The best ``keep``, each at a different scale."""
+    step = max(1, len(points) // n_points)
+    moved = points[::step] @ warp[:, :2].T + warp[:, 2]
+    angle = np.arctan2(*(normals[::step] @ warp[:, :2].T)[:, ::-1].T)
+    centre = moved.mean(axis=0)
+    rot = np.asarray(rotations, float)
+    turns = np.stack([np.cos(rot), -np.sin(rot), np.sin(rot), np.cos(rot)], 1).reshape(-1, 2, 2)
+    linear = (np.asarray(scales, float)[None, :, None, None] * turns[:, None]).reshape(-1, 2, 2)
+    seen = centre + np.einsum('mij,nj->mni', linear, moved - centre)          # (M, N, 2)
+    bins = _orientation_bin(angle[None, :] + np.repeat(rot, len(scales))[:, None])
+    pixels = np.rint((seen[:, None] + np.asarray(shifts, float)[None, :, None]) / factor
+                     - origin).astype(int)                                    # (M, T, N, 2)
+    _, h, w = distances.shape
+    x, y = pixels[..., 0], pixels[..., 1]
+    inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+    index = (bins[:, None, :] * h + np.clip(y, 0, h - 1)) * w + np.clip(x, 0, w - 1)
+    score = np.where(inside, distances.reshape(-1)[index], CHAMFER_CAP).mean(axis=2)  # (M, T)
+    best_shift = np.argmin(score, axis=1)
+    best = score[np.arange(len(score)), best_shift].reshape(len(rot), len(scales))
+    per_scale = [int(np.argmin(best[:, j])) * len(scales) + j for j in range(len(scales))]
+    starts = []
+    for m in sorted(per_scale, key=lambda m: best.flat[m])[:keep]:
+        offset = centre - linear[m] @ centre + np.asarray(shifts, float)[best_shift[m]]
+        starts.append(np.hstack([linear[m] @ warp[:, :2], (linear[m] @ warp[:, 2] + offset)[:, None]]))
+    return starts

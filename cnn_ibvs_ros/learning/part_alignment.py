@@ -40,7 +40,8 @@ from cnn_ibvs_ros.core.estimate import PART_FRAME, Estimate
 from cnn_ibvs_ros.core.pose import wrap_angle
 from cnn_ibvs_ros.learning.classical import default_intrinsics, fit_similarity, scale_intrinsics
 from cnn_ibvs_ros.learning.edge_registration import (
-    LEVELS, MAX_SETTLE, TRACK_LEVELS, TRACK_SETTLE, edge_points, gradient_pyramid, register)
+    LEVELS, MAX_SETTLE, TRACK_LEVELS, TRACK_SETTLE, chamfer_starts, edge_points,
+    gradient_pyramid, orientation_distances, register)
 from cnn_ibvs_ros.learning.geometric_augment import project_part_points
 from cnn_ibvs_ros.simulation.sim import BLOCK_HEIGHT, PART_OUTLINE, PART_OUTLINE_Z
 
@@ -69,10 +70,16 @@ ALIGNED_SIGMA = np.array([0.3e-3, 0.3e-3, 1.0e-3, math.radians(0.2)])
 # Largest drop of the inlier fraction from the last acquisition that a tracked frame may show
 # (a track that drifts onto a wrong branch loses inliers; the acquisition then starts afresh).
 TRACK_INLIER_DROP = 0.1
-# The acquisition's search at full resolution alone (radii, px; most extra passes), and the
-# depths (m) added to the CNN's motion as starts (its z is its weakest axis).
+# The acquisition's search at full resolution alone (radii, px; most extra passes).
 FINE_RADII, FINE_SETTLE = (4.0, 3.0, 2.0, 1.5), 12
-Z_HYPOTHESES = (0.0, -0.02, 0.02)
+# The chamfer search around the CNN's motion: rotations (rad), scales (the CNN's z is its
+# weakest axis: 12 % is ~35 mm at 0.3 m), shifts (px), points scored, starts kept; the margin
+# (px) of the image searched around the starts.
+_SHIFTS = np.arange(-12.0, 12.5, 3.0)
+KEEP = 2
+SEARCH_GRID = (np.radians(np.arange(-10.0, 10.5, 2.5)), np.arange(0.88, 1.125, 0.04),
+               np.stack(np.meshgrid(_SHIFTS, _SHIFTS), -1).reshape(-1, 2), 150, KEEP)
+SEARCH_MARGIN = 32
 
 
 def _rotation(angle):
@@ -239,7 +246,10 @@ class PartAlignedEstimator:
         if self._track is not None:
             # Tracking: from the last two warps' motion continued, and (the part's own edges
             # followed frame to frame) not bound to the CNN, which may go wild in a new light.
-            best = self._align(image, [self._predicted_warp()], None, TRACK_LEVELS, TRACK_SETTLE)
+            warp = self._predicted_warp()
+            pyramid = self._search_region(image, [points @ warp[:, :2].T + warp[:, 2]], k,
+                                          TRACK_LEVELS)
+            best = self._best([(warp, pyramid, TRACK_SETTLE)], None)
             if best is not None and best[1] < max(self.min_inliers,
                                                   self._acquired_inliers - TRACK_INLIER_DROP):
                 best = None     # (fewer inliers than when acquired: a wrong branch, acquire)
@@ -259,17 +269,27 @@ class PartAlignedEstimator:
                         PART_FRAME, ALIGNED_SIGMA ** 2)
 
     def _acquire(self, image, cnn_pose):
-        """Acquiring (or the track lost): the alignment with the most inliers from where the
-        part's outline fits from the CNN's pose (a start only: the goal's points must still
-        fit after it, so min_inliers will do) and from the CNN's motion at a few depths."""
-        goal_pose, _, _, k = self._goal
+        """Acquiring (or the track lost): the alignment with the most inliers that agrees
+        with the CNN, from where the part's outline fits from the CNN's pose (a start only:
+        the goal's points must still fit after it, so min_inliers will do), from the CNN's
+        motion, and from the chamfer search's best starts around it."""
+        goal_pose, points, normals, k = self._goal
         motion = relative_motion(cnn_pose, goal_pose)
         fit = self._fit_outline(image, cnn_pose, k, self.min_inliers)
         starts = [] if fit is None else [
             warp_from_motion(relative_motion(fit[0], goal_pose), goal_pose[2], k['fx'])]
-        starts += [warp_from_motion(motion + [0.0, 0.0, dz, 0.0], goal_pose[2], k['fx'])
-                   for dz in Z_HYPOTHESES]
-        return self._align(image, starts, motion, LEVELS, MAX_SETTLE, fine_too=True)
+        starts.append(warp_from_motion(motion, goal_pose[2], k['fx']))
+        pyramid = self._search_region(image, [points @ w[:, :2].T + w[:, 2] for w in starts],
+                                      k, LEVELS, SEARCH_MARGIN)
+        factor, gx, gy, origin, _ = pyramid[0]
+        starts += chamfer_starts(points, normals, orientation_distances(gx, gy), factor, origin,
+                                 starts[-1], *SEARCH_GRID)
+        # A wide search can lock onto the part's shadow or base, a few % larger and offset:
+        # from a start close enough, the search at full resolution alone stays on the part.
+        fine = [pyramid[-1][:4] + (FINE_RADII,)]
+        tries = [(w, pyramid, MAX_SETTLE) for w in starts[:-KEEP]] + \
+                [(w, fine, FINE_SETTLE) for w in starts]
+        return self._best(tries, motion)
 
     def _predicted_warp(self):
         """The next frame's warp while tracking: the last one moved as from the one before."""
@@ -279,36 +299,20 @@ class PartAlignedEstimator:
         last3, before3 = (np.vstack([w, [0.0, 0.0, 1.0]]) for w in (last, before))
         return (last3 @ np.linalg.inv(before3) @ last3)[:2]
 
-    def _align(self, image, starts, cnn_motion, levels, max_settle, fine_too=False):
-        """The registration of the goal's points from the start warps ``starts`` with the most
-        inliers that agrees with the CNN's motion (if not None), (warp, inliers, rms px), or
-        None.  ``fine_too``: from each start also at full resolution alone."""
+    def _best(self, tries, cnn_motion):
+        """Of the registrations of the goal's points ``tries`` ((start warp, pyramid, most
+        extra passes)), the one with the most inliers that agrees with the CNN's motion (if
+        not None): (warp, inliers, rms px), or None."""
         goal_pose, points, normals, k = self._goal
-        pyramid = self._search_region(image, [points @ w[:, :2].T + w[:, 2] for w in starts],
-                                      k, levels)
-        # A wide search can lock onto the part's shadow or base, a few % larger and offset:
-        # a search from the same start at full resolution, if it gets there, has more of the
-        # goal's points on an edge.
-        tries = [(pyramid, max_settle)]
-        if fine_too:
-            tries.append(([pyramid[-1][:4] + (FINE_RADII,)], FINE_SETTLE))
         best = None
-        for warp in starts:
-            for levels_here, settle in tries:
-                best = self._better(best, register(points, normals, levels_here, warp, settle),
-                                    cnn_motion)
+        for warp, pyramid, settle in tries:
+            result = register(points, normals, pyramid, warp, settle)
+            if result is None or (best is not None and result[1] <= best[1]):
+                continue
+            if cnn_motion is None or self._agrees(
+                    motion_from_warp(result[0], goal_pose[2], k['fx']), cnn_motion):
+                best = result
         return best
-
-    def _better(self, best, result, cnn_motion):
-        """``result`` if it has more inliers than ``best`` and agrees with the CNN's motion
-        (if not None), else ``best``."""
-        goal_pose, _, _, k = self._goal
-        if result is None or (best is not None and result[1] <= best[1]):
-            return best
-        if cnn_motion is not None and not self._agrees(
-                motion_from_warp(result[0], goal_pose[2], k['fx']), cnn_motion):
-            return best
-        return result
 
     def _agrees(self, motion, cnn_motion):
         """Whether an alignment's ``motion`` is within ``max_correction`` of the CNN's."""
@@ -317,12 +321,12 @@ class PartAlignedEstimator:
         return bool(np.all(correction <= self.max_correction))
 
     @staticmethod
-    def _search_region(image, point_sets, k, levels=LEVELS):
+    def _search_region(image, point_sets, k, levels=LEVELS, margin=0):
         """The gradient pyramid (``levels``) of the part of ``image`` around ``point_sets``
-        (centred px, plus the widest search)."""
+        (centred px, plus the widest search or ``margin`` px)."""
         centre = np.array([k['cx'], k['cy']])
         points = np.vstack(point_sets) + centre
-        margin = max(f * max(r) for f, r in levels) + 4
+        margin = max(margin, max(f * max(r) for f, r in levels) + 4)
         h, w = image.shape[:2]
         lo = np.clip(np.floor(points.min(axis=0) - margin), 0, [w - 1, h - 1]).astype(int)
         hi = np.clip(np.ceil(points.max(axis=0) + margin), lo + 1, [w, h]).astype(int)
