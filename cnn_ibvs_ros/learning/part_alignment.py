@@ -75,10 +75,9 @@ FINE_RADII, FINE_SETTLE = (4.0, 3.0, 2.0, 1.5), 12
 # The chamfer search around the CNN's motion: rotations (rad), scales (the CNN's z is its
 # weakest axis: 12 % is ~35 mm at 0.3 m), shifts (px), points scored, starts kept; the margin
 # (px) of the image searched around the starts.
-_SHIFTS = np.arange(-12.0, 12.5, 3.0)
-KEEP = 2
+_SHIFTS = np.arange(-12.0, 12.5, 4.0)
 SEARCH_GRID = (np.radians(np.arange(-10.0, 10.5, 2.5)), np.arange(0.88, 1.125, 0.04),
-               np.stack(np.meshgrid(_SHIFTS, _SHIFTS), -1).reshape(-1, 2), 150, KEEP)
+               np.stack(np.meshgrid(_SHIFTS, _SHIFTS), -1).reshape(-1, 2), 100, 2)
 SEARCH_MARGIN = 32
 
 
@@ -284,11 +283,12 @@ class PartAlignedEstimator:
         factor, gx, gy, origin, _ = pyramid[0]
         starts += chamfer_starts(points, normals, orientation_distances(gx, gy), factor, origin,
                                  starts[-1], *SEARCH_GRID)
-        # A wide search can lock onto the part's shadow or base, a few % larger and offset:
-        # from a start close enough, the search at full resolution alone stays on the part.
+        # Coarse to fine from the first start (the outline's if it fitted, else the CNN's);
+        # every start at full resolution alone: a wide search can lock onto the part's shadow
+        # or base, a few % larger and offset, and from a start close enough the search at
+        # full resolution stays on the part.
         fine = [pyramid[-1][:4] + (FINE_RADII,)]
-        tries = [(w, pyramid, MAX_SETTLE) for w in starts[:-KEEP]] + \
-                [(w, fine, FINE_SETTLE) for w in starts]
+        tries = [(starts[0], pyramid, MAX_SETTLE)] + [(w, fine, FINE_SETTLE) for w in starts]
         return self._best(tries, motion)
 
     def _predicted_warp(self):
