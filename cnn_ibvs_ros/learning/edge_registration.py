@@ -220,5 +220,6 @@ def chamfer_starts(points, normals, distances, factor, origin, warp, rotations, 
     starts = []
     for m in sorted(per_scale, key=lambda m: best.flat[m])[:keep]:
         offset = centre - linear[m] @ centre + np.asarray(shifts, float)[best_shift[m]]
-        starts.append(np.hstack([linear[m] @ warp[:, :2], (linear[m] @ warp[:, 2] + offset)[:, None]]))
+        shift = linear[m] @ warp[:, 2] + offset
+        starts.append(np.hstack([linear[m] @ warp[:, :2], shift[:, None]]))
     return starts

@@ -240,7 +240,6 @@ class PartAlignedEstimator:
             self._track = None     # (another size than the goal's: no alignment)
             return estimate
         goal_pose, points, normals, k = self._goal
-        cnn_motion = relative_motion(estimate.pose, goal_pose)
         best = None
         if self._track is not None:
             # Tracking: from the last two warps' motion continued, and (the part's own edges
