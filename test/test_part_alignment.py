@@ -137,7 +137,7 @@ def test_the_cnn_decides_validity_and_disagreement_keeps_its_estimate(renders):
     assert estimator._goal is goal_before
 
 
-def test_a_track_outlives_a_wild_cnn_but_not_an_invalid_one(renders):
+def test_a_track_outlives_a_wild_cnn_but_not_an_invalid_one(renders, monkeypatch):
     """Once locked, the part's edges are followed frame to frame at full resolution: a CNN
     gone wild (a new light) no longer breaks the lock, but an invalid CNN still ends it."""
     (goal_img, cur_img), (goal_true, cur_true) = renders
@@ -145,30 +145,29 @@ def test_a_track_outlives_a_wild_cnn_but_not_an_invalid_one(renders):
     estimator = PartAlignedEstimator(cnn)
     wild = cur_true + [0.015, -0.01, 0.05, math.radians(25.0)]   # beyond max_correction
     cnn.poses = [(goal_true, True), (cur_true, True), (wild, True), (cur_true, False),
-                 (wild, True)]
+                 (cur_true, True)]
     goal = estimator.estimate_goal(goal_img)
     estimator.estimate(cur_img)                     # acquired from the CNN's pose
     assert estimator.last_stats['aligned']
     calls = []
     real_register = part_alignment.register
 
-    def spy(points, normals, pyramid, warp, max_settle):
-        calls.append([level[0] for level in pyramid])
-        return real_register(points, normals, pyramid, warp, max_settle)
+    def spy(points, normals, pyramid, warp, *settle):
+        calls.append([level[0] for level in pyramid])       # the levels' reduction factors
+        return real_register(points, normals, pyramid, warp, *settle)
 
-    part_alignment.register = spy
-    try:
-        estimate = estimator.estimate(cur_img)      # tracked, the wild CNN ignored
-    finally:
-        part_alignment.register = real_register
+    monkeypatch.setattr(part_alignment, 'register', spy)
+    estimate = estimator.estimate(cur_img)          # tracked, the wild CNN ignored
     assert estimator.last_stats['aligned'] and calls == [[1]]     # full resolution, once
     error = _motion_error(estimate, goal, cur_true, goal_true)
     assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
-    estimate = estimator.estimate(cur_img)          # invalid: no estimate, the track dropped
-    assert not estimate.valid and not estimator.last_stats['aligned']
-    estimate = estimator.estimate(cur_img)          # acquiring again: the wild CNN refuses it
-    assert not estimator.last_stats['aligned']
-    np.testing.assert_array_equal(estimate.pose, wild)
+    calls.clear()
+    estimate = estimator.estimate(cur_img)          # invalid: passed on, nothing registered
+    assert not estimate.valid and not estimator.last_stats['aligned'] and not calls
+    estimate = estimator.estimate(cur_img)          # the lock ended: acquired afresh
+    assert estimator.last_stats['aligned'] and calls[0] == [2, 1]   # coarse to fine first
+    error = _motion_error(estimate, goal, cur_true, goal_true)
+    assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
 
 
 def test_a_lost_track_is_acquired_again(renders):
