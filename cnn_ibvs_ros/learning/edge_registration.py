@@ -63,16 +63,19 @@ def _peak(strength, offsets):
     return np.where(inside, offsets[b] + np.clip(delta, -0.5, 0.5) * step, np.nan), peak
 
 
+def _strongest_channel(gx, gy):
+    """(gx, gy, magnitude) (H, W) of the channel whose gradient is strongest at each pixel."""
+    magnitude = np.sqrt(gx ** 2 + gy ** 2)
+    channel = np.argmax(magnitude, axis=2)[..., None]
+    return tuple(np.take_along_axis(a, channel, 2)[..., 0] for a in (gx, gy, magnitude))
+
+
 def edge_points(image, mask, max_points=400, min_fraction=0.15, blur_sigma=1.0):
     """Edge points of ``image`` inside ``mask`` (uint8, same size): (points (N, 2) x, y px
     to sub-pixel, unit normals (N, 2), strengths (N,)), the strongest spread evenly over the
     region; at most ``max_points``, none weaker than ``min_fraction`` of the strongest."""
     gx, gy = colour_gradients(image, blur_sigma)
-    magnitude = np.sqrt(gx ** 2 + gy ** 2)
-    channel = np.argmax(magnitude, axis=2)[..., None]
-    dx = np.take_along_axis(gx, channel, 2)[..., 0]
-    dy = np.take_along_axis(gy, channel, 2)[..., 0]
-    strength = np.take_along_axis(magnitude, channel, 2)[..., 0]
+    dx, dy, strength = _strongest_channel(gx, gy)
     ys, xs = np.nonzero((mask > 0) & (strength > 0))
     if not len(xs):
         return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)
@@ -172,9 +175,7 @@ def orientation_distances(gx, gy, low=0.1, high=0.2):
     CHAMFER_CAP) from each pixel to the nearest edge oriented in bin b or a neighbour of it.
     Edges: Canny (hysteresis at ``low`` and ``high`` times the strongest) on the gradient of
     the strongest channel at each pixel (:func:`colour_gradients`)."""
-    magnitude = np.sqrt(gx ** 2 + gy ** 2)
-    channel = np.argmax(magnitude, axis=2)[..., None]
-    dx, dy, strength = (np.take_along_axis(a, channel, 2)[..., 0] for a in (gx, gy, magnitude))
+    dx, dy, strength = _strongest_channel(gx, gy)
     unit = 1000.0 / max(float(strength.max()), 1e-6)
     edges = cv2.Canny((dx * unit).astype(np.int16), (dy * unit).astype(np.int16),
                       low * 1000.0, high * 1000.0, L2gradient=True) > 0

@@ -16,11 +16,11 @@ new light or colour changes little; :mod:`~cnn_ibvs_ros.learning.edge_registrati
   warp is the motion m of the current camera from the goal camera, and the estimate is the
   goal pose composed with m: e = r_c - r* is then m, measured on the part itself.
 - Acquiring (no lock yet, or the lock lost): from where the part's outline fits the current
-  image from the CNN's pose, and from the CNN's motion at a few depths, each searched coarse
-  to fine and at full resolution alone (a wide search can lock onto the part's shadow or
-  base, a few % larger); the registration with the most of the goal's points on an edge
-  wins, if it agrees with the CNN within ``max_correction`` (what the CNN's own errors can
-  explain).
+  image from the CNN's pose, from the CNN's motion, and from the best poses of a chamfer
+  search around that motion; the first start searched coarse to fine, every start at full
+  resolution alone (a wide search can lock onto the part's shadow or base, a few % larger);
+  the registration with the most of the goal's points on an edge wins, if it agrees with the
+  CNN within ``max_correction`` (what the CNN's own errors can explain).
 - Tracking (locked): from the last two warps' motion continued, at full resolution only and
   in a few passes (a third of the acquisition's cost), and no longer bound to the CNN, which
   may go wild in a new light while the part's edges are still followed; the lock holds while
