@@ -51,6 +51,22 @@ def test_a_known_similarity_is_recovered_whatever_the_contrast():
     assert np.max(np.linalg.norm(moved - expected, axis=1)) < 0.2      # px
 
 
+def test_an_image_registered_onto_itself_comes_back_to_the_identity():
+    # Edges at every sub-pixel phase (the part turned and scaled a little): sampling the
+    # gradients between pixels must not pull an edge towards a pixel centre (with bilinear
+    # sampling the scale settles 0.2-1.7e-3 off, 0.1-0.5 mm of z at 0.3 m, on renders).
+    img = cv2.warpAffine(pattern(), similarity(1.013, 7.0, 3.3, -2.6), (SIZE[1], SIZE[0]),
+                         flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    points, normals, _ = edge_points(img, np.full(SIZE, 255, np.uint8))
+    pyramid = gradient_pyramid(img, origin=(0.0, 0.0))
+    for start in (similarity(0.99, -1.0, 0.4, -0.3), similarity(1.01, 1.0, -0.3, 0.2)):
+        warp, inliers, _ = register(points, normals, pyramid, start)
+        assert inliers > 0.95
+        assert abs(math.hypot(warp[0, 0], warp[1, 0]) - 1.0) < 2e-5     # (bilinear: 1.5e-4)
+        moved = points @ warp[:, :2].T + warp[:, 2]
+        assert np.max(np.linalg.norm(moved - points, axis=1)) < 0.005     # px (bilinear: 0.02)
+
+
 def test_nothing_to_register_on_is_none():
     points, normals, _ = edge_points(pattern(), np.full(SIZE, 255, np.uint8))
     flat = gradient_pyramid(np.full(SIZE + (3,), 90, np.uint8), origin=(0.0, 0.0))

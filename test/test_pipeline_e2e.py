@@ -10,10 +10,11 @@ import numpy as np
 import torch
 
 from cnn_ibvs_ros.tools import cli
-from cnn_ibvs_ros.learning.checkpoint import load_estimator
+from cnn_ibvs_ros.learning.checkpoint import DEFAULT_MODEL_PATH, load_estimator
 from cnn_ibvs_ros.learning.dataset import Dataset
 
 torch.set_num_threads(1)
+BASE_FRAME_MODEL = DEFAULT_MODEL_PATH.parent / 'base_frame.pt'
 
 
 def test_collect_train_evaluate(tmp_path, capsys):
@@ -69,6 +70,14 @@ def test_collect_train_evaluate(tmp_path, capsys):
     assert 0 <= report['stats']['rz']['flips'] <= 8
     assert plot.stat().st_size > 0
 
+    # The fine stage's outline fit at full resolution (its own figures beside the CNN's).
+    assert cli.main(['evaluate', '--model', str(model), '--samples', '4', '--seed', '77',
+                     '--workers', '1', '--device', 'cpu', '--no-plot', '--garbage', '0',
+                     '--method', 'cnn_aligned', '--json']) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report['method'] == 'cnn_aligned' and set(report['stats']) == {'x', 'y', 'z', 'rz'}
+    assert 0 <= report['refined']['images'] <= report['refined']['of'] <= 4
+
     # The same figures from the stored dataset, as a table.
     assert cli.main(['evaluate', '--model', str(model), '--dataset', str(data_dir),
                      '--no-plot', '--device', 'cpu']) == 0
@@ -80,6 +89,10 @@ def test_collect_train_evaluate(tmp_path, capsys):
 def test_cli_errors_are_one_line_messages(tmp_path, capsys):
     assert cli.main(['evaluate', '--model', str(tmp_path / 'missing.pt'), '--no-plot']) == 1
     assert 'missing.pt: no such checkpoint file' in capsys.readouterr().err
+    assert cli.main(['evaluate', '--model', str(BASE_FRAME_MODEL), '--method', 'cnn_aligned',
+                     '--no-plot']) == 1
+    assert "needs a part-relative model (frame 'part'), not frame 'base_link'" in \
+        capsys.readouterr().err
     assert cli.main(['train', '--dataset', str(tmp_path / 'nothing')]) == 1
     assert 'no such dataset directory' in capsys.readouterr().err
 

@@ -39,8 +39,8 @@ def _along(gx, gy, points, normals):
     """max over channels of |gradient . normal| (float32) sampled at ``points`` (N, S, 2),
     ``normals`` (N, 1 or S, 2)."""
     mx, my = points[..., 0].astype(np.float32), points[..., 1].astype(np.float32)
-    sx = cv2.remap(gx, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-    sy = cv2.remap(gy, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    sx = cv2.remap(gx, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_CONSTANT)
+    sy = cv2.remap(gy, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_CONSTANT)
     nx, ny = normals[..., 0].astype(np.float32), normals[..., 1].astype(np.float32)
     if sx.ndim == 2:
         return np.abs(sx * nx + sy * ny)

@@ -8,6 +8,11 @@ image shows), or it reads a dataset directory with ``--dataset``.  It prints MAE
 in view) beside the paper's MAE, the validity classifier's false-accept rate (negatives taken
 as valid) and false-reject rate (positives refused), saves a predicted-vs-true plot and, with
 ``--json``, prints the figures as JSON instead of the table.
+
+``--method cnn_aligned`` scores the shipped estimator's fine stage on its own: the part's
+outline fitted to each full-resolution image from the CNN's pose, as it refines the goal image
+(:meth:`~cnn_ibvs_ros.learning.part_alignment.PartAlignedEstimator.estimate_goal`); where it
+does not fit, the CNN's pose counts.  Validity is the CNN's either way.
 """
 import json
 import sys
@@ -20,6 +25,8 @@ from cnn_ibvs_ros.learning.checkpoint import (CheckpointError, add_torch_argumen
                                      load_estimator)
 from cnn_ibvs_ros.learning.dataset import Dataset, DatasetError
 from cnn_ibvs_ros.learning.network import resize_images
+from cnn_ibvs_ros.learning.part_alignment import PartAlignedEstimator
+from cnn_ibvs_ros.core.estimate import PART_FRAME
 from cnn_ibvs_ros.core.pose import DOF_NAMES, pose_error, to_display_units
 
 PAPER_MAE = {'x': 3.72, 'y': 3.58, 'z': 4.02, 'rz': 3.02}   # mm, mm, mm, deg (paper sec. 4.1)
@@ -27,6 +34,7 @@ UNITS = {'x': 'mm', 'y': 'mm', 'z': 'mm', 'rz': 'deg'}
 DEFAULT_SEED = 1000
 DEFAULT_SAMPLES = 500
 DEFAULT_GARBAGE = 200
+METHODS = ('cnn', 'cnn_aligned')
 
 
 FLIP_DEG = 90.0   # an Rz error beyond this is an end-for-end flip of the part's heading
@@ -66,19 +74,36 @@ def validity_stats(validity, valid, threshold=0.5):
             'negatives': negatives, 'positives': positives}
 
 
-def render_heldout(spec, input_size, workers=1, progress=True):
-    """Render all samples of ``spec`` -> (images resized to ``input_size``, true poses, valid)."""
+def render_heldout(spec, input_size=None, workers=1, progress=True):
+    """Render all samples of ``spec`` -> (images resized to ``input_size`` (W, H), or at the
+    camera's resolution when None, true poses, valid)."""
     from tqdm import tqdm
-    width, height = input_size
-    images = np.empty((spec.samples, height, width, 3), np.uint8)
+    images = None
     poses = np.empty((spec.samples, 4))
     valid = np.empty(spec.samples, bool)
     for index, pose, ok, image in tqdm(
             dataset_collect.render_samples(spec, range(spec.samples), workers),
             total=spec.samples, desc='render', unit='img', disable=not progress):
-        images[index] = resize_images(image, input_size)[0]
+        if input_size is not None:
+            image = resize_images(image, input_size)[0]
+        if images is None:
+            images = np.empty((spec.samples,) + image.shape, np.uint8)
+        images[index] = image
         poses[index], valid[index] = pose, ok
     return images, poses, valid
+
+
+def predict_aligned(estimator, images, progress=True):
+    """((N, 4) poses, (N,) refined) of the fine stage's goal refinement of N full-resolution
+    images (the CNN's pose where the part's outline does not fit: refined False)."""
+    from tqdm import tqdm
+    aligned = PartAlignedEstimator(estimator)
+    poses, refined = np.empty((len(images), 4)), np.zeros(len(images), bool)
+    for i, image in enumerate(tqdm(images, desc='fine stage', unit='img',
+                                   disable=not progress)):
+        poses[i] = aligned.estimate_goal(image).pose
+        refined[i] = aligned.last_stats['goal_outline']
+    return poses, refined
 
 
 def heldout_spec(metadata, seed, samples, randomize=None, config=None, variant='eval'):
@@ -142,6 +167,10 @@ def format_table(stats):
 def add_arguments(parser):
     parser.add_argument('--model', default='',
                         help='checkpoint (default: the shipped model models/default.pt)')
+    parser.add_argument('--method', choices=METHODS, default='cnn',
+                        help='cnn: the network alone; cnn_aligned: its pose refined by the '
+                             "fine stage's outline fit at full resolution (part-relative "
+                             'models; default: %(default)s)')
     parser.add_argument('--dataset', type=Path, default=None,
                         help='evaluate on this dataset directory instead of fresh renders')
     parser.add_argument('--samples', type=int, default=None,
@@ -173,10 +202,16 @@ def evaluate(args, progress=True):
     """Run an evaluation from parsed arguments -> result dict (see ``--json``)."""
     estimator = load_estimator(args.model, apply_torch_arguments(args))
     info = estimator.metadata
+    aligned = args.method == 'cnn_aligned'
+    if aligned and estimator.reference_frame != PART_FRAME:
+        raise ValueError(f"--method cnn_aligned needs a part-relative model (frame "
+                         f"'{PART_FRAME}'), not frame '{estimator.reference_frame}'")
+    size = None if aligned else estimator.input_size      # (full resolution for the fit)
     if args.dataset is not None:
         data = Dataset(args.dataset)
         count = len(data) if args.samples is None else min(args.samples, len(data))
-        images = data.images(resize_images, estimator.input_size, progress=progress)[:count]
+        images = (data.images(progress=progress) if aligned else
+                  data.images(resize_images, size, progress=progress))[:count]
         poses, valid = data.poses[:count], data.valid[:count]
         source = {'dataset': str(data.directory), 'fingerprint': data.fingerprint,
                   'samples': count}
@@ -190,13 +225,17 @@ def evaluate(args, progress=True):
         if stored and stored.get('seed') == spec.seed:
             print(f'warning: seed {spec.seed} is the training set\'s seed: these poses were '
                   f'trained on; choose another --seed', file=sys.stderr)
-        images, poses, valid = render_heldout(spec, estimator.input_size, args.workers, progress)
+        images, poses, valid = render_heldout(spec, size, args.workers, progress)
         source = {'rendered': True, 'seed': spec.seed, 'samples': spec.samples,
                   'randomize': spec.randomize, 'variant': spec.variant,
                   'negatives': spec.negatives if spec.frame == 'part' else 0.0}
-    predicted, validity = predict_in_batches(estimator, images)
     if not valid.any():
         raise ValueError('no image of the set has the part fully in view: nothing to score')
+    predicted, validity = predict_in_batches(
+        estimator, resize_images(images, estimator.input_size) if aligned else images)
+    refined = None
+    if aligned:
+        predicted[valid], refined = predict_aligned(estimator, images[valid], progress)
     stats = error_stats(predicted[valid], poses[valid])
     checks = validity_stats(validity, valid, estimator.min_confidence)
     if args.garbage:
@@ -211,13 +250,19 @@ def evaluate(args, progress=True):
         plot = args.plot or Path(f'{model_path.stem}_evaluation.png')
         plot_predictions(plot, predicted[valid], poses[valid], stats,
                          f'{model_path.name} ({info["preset"]}, frame '
-                         f'{estimator.reference_frame}) on {int(valid.sum())} images with '
-                         f'the part in view')
+                         f'{estimator.reference_frame}, method {args.method}) on '
+                         f'{int(valid.sum())} images with the part in view')
         plot = str(plot)
-    return {'model': str(model_path), 'preset': info['preset'],
-            'input_size': list(estimator.input_size), 'frame': estimator.reference_frame,
-            'source': source, 'stats': stats, 'validity': checks,
-            'units': UNITS, 'paper_mae': PAPER_MAE, 'plot': plot}
+    result = {'model': str(model_path), 'preset': info['preset'], 'method': args.method,
+              'input_size': list(estimator.input_size), 'frame': estimator.reference_frame,
+              'source': source, 'stats': stats, 'validity': checks,
+              'units': UNITS, 'paper_mae': PAPER_MAE, 'plot': plot}
+    if aligned:     # the images the outline fitted on, and the figures over those alone
+        result['refined'] = {'images': int(refined.sum()), 'of': int(valid.sum()),
+                             'stats': (error_stats(predicted[valid][refined],
+                                                   poses[valid][refined])
+                                       if refined.any() else None)}
+    return result
 
 
 def run(args):
@@ -233,9 +278,13 @@ def run(args):
     where = (f'dataset {source["dataset"]}' if 'dataset' in source
              else f'fresh renders, seed {source["seed"]}')
     width, height = result['input_size']
-    print(f'model {result["model"]} (preset {result["preset"]}, input {width}x{height}): '
-          f'{source["samples"]} images, {where}')
+    print(f'model {result["model"]} (preset {result["preset"]}, input {width}x{height}, '
+          f'method {result["method"]}): {source["samples"]} images, {where}')
     print(format_table(result['stats']))
+    refined = result.get('refined')
+    if refined:
+        print(f'the outline fitted on {refined["images"]} of {refined["of"]} images'
+              + (f'; on those: {format_mae(refined["stats"])} (MAE)' if refined['stats'] else ''))
     v = result['validity']
     print(f'validity: '
           f'false accepts {v["false_accept"]:.2%} of {v["negatives"]} negatives, '

@@ -197,12 +197,12 @@ class PartAlignedEstimator:
         fitted outline); one that does not fit leaves no goal to align with (the CNN's goal
         goes out); an invalid one leaves the previous goal as it was."""
         estimate = self.cnn.estimate_goal(image)
+        self.last_stats = {'goal_outline': False}     # (True: the goal refined, points taken)
         if not estimate.valid:
             return estimate
         self._goal = self._track = None
         k = self._camera(image.shape)
         fit = self._fit_outline(image, estimate.pose, k, self.min_outline_inliers)
-        self.last_stats = {'goal_outline': fit is not None}
         if fit is None:
             return estimate
         goal_pose, seen = fit
@@ -214,6 +214,7 @@ class PartAlignedEstimator:
         if len(points) < self.min_points:
             return estimate
         self._goal = (goal_pose, points - centre, point_normals, k)
+        self.last_stats['goal_outline'] = True
         return Estimate(goal_pose, True, estimate.confidence, PART_FRAME, ALIGNED_SIGMA ** 2)
 
     def _fit_outline(self, image, pose, k, min_inliers):
