@@ -116,6 +116,7 @@ def test_the_goal_is_refined_by_the_part_outline(renders):
     cnn.poses = [(goal_true + [0.0, 0.0, 0.0, math.radians(90.0)], True)]  # outline misses
     goal = estimator.estimate_goal(goal_img)
     assert goal.valid and estimator._goal is None              # the CNN's goal, no alignment
+    assert not estimator.last_stats['goal_outline']            # (what evaluate counts)
     np.testing.assert_allclose(goal.pose, goal_true + [0.0, 0.0, 0.0, math.radians(90.0)])
 
 
@@ -134,7 +135,7 @@ def test_the_cnn_decides_validity_and_disagreement_keeps_its_estimate(renders):
     assert not estimator.last_stats['aligned']
     goal_before = estimator._goal
     assert not estimator.estimate_goal(cur_img).valid   # a refused goal keeps the old one
-    assert estimator._goal is goal_before
+    assert estimator._goal is goal_before and not estimator.last_stats['goal_outline']
 
 
 def test_a_track_outlives_a_wild_cnn_but_not_an_invalid_one(renders, monkeypatch):
