@@ -94,8 +94,9 @@ def render_heldout(spec, input_size=None, workers=1, progress=True):
 
 
 def predict_aligned(estimator, images, progress=True):
-    """((N, 4) poses, (N,) refined) of the fine stage's goal refinement of N full-resolution
-    images (the CNN's pose where the part's outline does not fit: refined False)."""
+    """((N, 4) poses, (N,) refined) of the fine stage's goal refinement of a sequence of N
+    full-resolution images (the CNN's pose where the part's outline does not fit: refined
+    False)."""
     from tqdm import tqdm
     aligned = PartAlignedEstimator(estimator)
     poses, refined = np.empty((len(images), 4)), np.zeros(len(images), bool)
@@ -235,7 +236,9 @@ def evaluate(args, progress=True):
         estimator, resize_images(images, estimator.input_size) if aligned else images)
     refined = None
     if aligned:
-        predicted[valid], refined = predict_aligned(estimator, images[valid], progress)
+        # (views, not images[valid]: that would copy every full-resolution image once more)
+        predicted[valid], refined = predict_aligned(
+            estimator, [images[i] for i in np.flatnonzero(valid)], progress)
     stats = error_stats(predicted[valid], poses[valid])
     checks = validity_stats(validity, valid, estimator.min_confidence)
     if args.garbage:
