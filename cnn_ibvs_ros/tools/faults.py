@@ -287,6 +287,9 @@ def _kill_mid_servo(driver, nodes, name):
     t_kill = time.monotonic()
     nodes.kill(name)
     driver.spin_for(1.5)
+    # On a loaded machine no frame may have come in that window: wait for one (or say so).
+    driver.spin_until(lambda: driver.truth_after(t_kill), 10.0,
+                      'a ground-truth frame after the kill')
     return reference, t_kill, driver.travel_mm(reference, t_kill)
 
 
