@@ -347,6 +347,10 @@ def _run(args):
                 recorder = BagRecorder(driver, out / 'bag')
                 recorder.start()
             driver.spin_until(lambda: driver.truth is not None, 60, 'the simulator')
+            # The estimator answers parameter calls only once its model is loaded (the
+            # constructor's last step publishes the latched "no goal" state): wait for that.
+            driver.spin_until(lambda: driver.goal_estimates > 0, 120,
+                              'the pose estimator to load its model (pose_estimate/goal)')
             method_now = None
             for n, (trial, method) in enumerate(plan, 1):
                 if method != method_now:

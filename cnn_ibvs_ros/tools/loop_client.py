@@ -10,6 +10,10 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import SetBool, Trigger
 
+# A deadlock guard, not a performance limit: a loaded 2-core VM running three nodes and the
+# simulator once took more than 10 s to answer a parameter call.
+SERVICE_TIMEOUT_S = 30.0
+
 
 class LoopClient(Node):
     """Spin-until waits and service calls; ``check()`` runs while waiting (e.g. node liveness)."""
@@ -37,7 +41,7 @@ class LoopClient(Node):
         end = time.monotonic() + seconds
         self.spin_until(lambda: time.monotonic() > end, seconds + 5, f'{seconds:g} s of spinning')
 
-    def call(self, client, request, timeout=10.0):
+    def call(self, client, request, timeout=SERVICE_TIMEOUT_S):
         """Call a service and return its response (TimeoutError if none comes)."""
         self.spin_until(client.service_is_ready, timeout, f'service {client.srv_name}')
         future = client.call_async(request)
