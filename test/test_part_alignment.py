@@ -188,29 +188,6 @@ def test_a_lost_track_is_acquired_again(renders):
     assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
 
 
-def test_an_acquired_lock_whose_outline_is_not_on_the_part_is_refused(renders, monkeypatch):
-    """A lock on the part's shadow or base (the goal's points fitted a few % off in scale)
-    is refused when the part's outline, seen from the pose it gives, is not on the edges."""
-    (goal_img, cur_img), (goal_true, cur_true) = renders
-    cnn = StubCNN()
-    estimator = PartAlignedEstimator(cnn)
-    cnn.poses = [(goal_true, True)] + [(cur_true, True)] * 3
-    estimator.estimate_goal(goal_img)
-    estimator.estimate(cur_img)                             # the right lock: counts
-    assert estimator.last_stats['aligned'] and estimator.last_stats['outline'] > 0.9
-    right = estimator._track[1]
-    wrong = np.hstack([1.06 * right[:, :2], 1.06 * right[:, 2:]])    # 6 % larger: ~18 mm of z
-    monkeypatch.setattr(estimator, '_best', lambda tries, cnn_motion: (wrong, 0.8, 0.5))
-    estimator._track = None
-    estimate = estimator.estimate(cur_img)                  # acquired on the wrong scale
-    assert estimator.last_stats['outline'] < 0.6
-    assert not estimator.last_stats['aligned'] and estimator._track is None
-    np.testing.assert_array_equal(estimate.pose, cur_true)  # the CNN's estimate goes out
-    estimator.min_lock_outline = 0.01                   # (without the check it counted)
-    estimator.estimate(cur_img)
-    assert estimator.last_stats['aligned']
-
-
 def test_a_base_frame_model_is_refused():
     cnn = StubCNN()
     cnn.reference_frame = 'base_link'

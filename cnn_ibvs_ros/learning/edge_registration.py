@@ -161,26 +161,13 @@ def register(points, normals, pyramid, warp, max_settle=MAX_SETTLE):
                                                      - moved)) < SETTLED_PX:
                 break
         warp[:, 2] *= factor
-    d = _edge_distances(points, normals, pyramid, warp)
+    factor, gx, gy, origin, radii = pyramid[-1]
+    warp_here = warp.copy()
+    warp_here[:, 2] /= factor
+    d = _distances(points / factor, normals, gx, gy, origin, warp_here, radii[-1])[0] * factor
     inliers = np.abs(np.nan_to_num(d, nan=np.inf)) <= INLIER_PX
     rms = float(np.sqrt(np.mean(d[inliers] ** 2))) if inliers.any() else float('inf')
     return warp, float(inliers.mean()), rms
-
-
-def _edge_distances(points, normals, pyramid, warp):
-    """Normal distances (px of the points' frame, NaN: no edge) from ``points`` moved by
-    ``warp`` to the edges of the pyramid's last level, searched within its last radius."""
-    factor, gx, gy, origin, radii = pyramid[-1]
-    warp_here = np.asarray(warp, np.float64).copy()
-    warp_here[:, 2] /= factor
-    return _distances(points / factor, normals, gx, gy, origin, warp_here, radii[-1])[0] * factor
-
-
-def edge_fraction(points, normals, pyramid, warp):
-    """Fraction of ``points`` (with ``normals``) moved by ``warp`` that lie within INLIER_PX
-    of an edge of the ``pyramid``'s last level (no fitting: a check of where they are)."""
-    d = _edge_distances(points, normals, pyramid, warp)
-    return float(np.mean(np.abs(np.nan_to_num(d, nan=np.inf)) <= INLIER_PX))
 
 
 def orientation_distances(gx, gy, low=0.1, high=0.2):

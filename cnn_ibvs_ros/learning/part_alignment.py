@@ -20,10 +20,7 @@ new light or colour changes little; :mod:`~cnn_ibvs_ros.learning.edge_registrati
   search around that motion; the first start searched coarse to fine, every start at full
   resolution alone (a wide search can lock onto the part's shadow or base, a few % larger);
   the registration with the most of the goal's points on an edge wins, if it agrees with the
-  CNN within ``max_correction`` (what the CNN's own errors can explain) and if the part's
-  outline, seen from the pose it gives, lies on the current image's edges
-  (``min_lock_outline``): a lock on the part's shadow or base, a few % off in scale, fits
-  many of the goal's points but not the outline.
+  CNN within ``max_correction`` (what the CNN's own errors can explain).
 - Tracking (locked): from the last two warps' motion continued, at full resolution only and
   in a few passes (a third of the acquisition's cost), and no longer bound to the CNN, which
   may go wild in a new light while the part's edges are still followed; the lock holds while
@@ -43,7 +40,7 @@ from cnn_ibvs_ros.core.estimate import PART_FRAME, Estimate
 from cnn_ibvs_ros.core.pose import wrap_angle
 from cnn_ibvs_ros.learning.classical import default_intrinsics, fit_similarity, scale_intrinsics
 from cnn_ibvs_ros.learning.edge_registration import (
-    LEVELS, MAX_SETTLE, TRACK_LEVELS, TRACK_SETTLE, chamfer_starts, edge_fraction, edge_points,
+    LEVELS, MAX_SETTLE, TRACK_LEVELS, TRACK_SETTLE, chamfer_starts, edge_points,
     gradient_pyramid, orientation_distances, register)
 from cnn_ibvs_ros.learning.geometric_augment import project_part_points
 from cnn_ibvs_ros.simulation.sim import BLOCK_HEIGHT, PART_OUTLINE, PART_OUTLINE_Z
@@ -82,8 +79,6 @@ _SHIFTS = np.arange(-12.0, 12.5, 4.0)
 SEARCH_GRID = (np.radians(np.arange(-10.0, 10.5, 2.5)), np.arange(0.88, 1.125, 0.04),
                np.stack(np.meshgrid(_SHIFTS, _SHIFTS), -1).reshape(-1, 2), 100, 2)
 SEARCH_MARGIN = 32
-# Where an acquired lock's outline is checked: full resolution, edges within 1.5 px.
-OUTLINE_CHECK_LEVELS = ((1, (1.5,)),)
 
 
 def _rotation(angle):
@@ -148,11 +143,6 @@ class PartAlignedEstimator:
     max_correction: largest difference (m, m, m, rad) between an acquired alignment and the
         CNN's estimate that counts (the CNN's errors: a few mm in x, y, ~1-5 cm in z, degrees
         in rz); a tracked one is not compared.
-    min_lock_outline: least fraction of the part's outline points within 1 px of an edge
-        of the current image, seen from the pose an acquired alignment gives, for it to
-        count: in closed loops under new light (docs/learning.md), right acquisitions had
-        >= 0.74 (5th percentile of 205), wrong ones <= 0.72 (95th percentile of 287).
-        Tracked frames are not checked (under noise that broke right locks).
     pad_px: margin (px) around the fitted outline where the goal's edge points are taken.
     min_points: fewest goal edge points to align with (fewer: the CNN alone).
     Every other attribute (``device``, ``input_size``, ``min_confidence``...) is the CNN's.
@@ -160,19 +150,17 @@ class PartAlignedEstimator:
 
     def __init__(self, cnn, intrinsics=None, min_inliers=0.5, min_outline_inliers=0.9,
                  max_correction=(0.02, 0.02, 0.06, math.radians(15.0)), pad_px=3,
-                 min_points=30, min_lock_outline=0.7):
+                 min_points=30):
         if cnn.reference_frame != PART_FRAME:
             raise ValueError(f"part alignment needs a part-relative model (frame '{PART_FRAME}'),"
                              f" got frame '{cnn.reference_frame}'")
-        for name, value in (('min_inliers', min_inliers), ('min_outline_inliers', min_outline_inliers),
-                            ('min_lock_outline', min_lock_outline)):
+        for name, value in (('min_inliers', min_inliers), ('min_outline_inliers', min_outline_inliers)):
             if not 0.0 < value < 1.0:
                 raise ValueError(f'{name} must be in (0, 1), got {value}')
         self.cnn = cnn
         self.intrinsics = dict(intrinsics) if intrinsics is not None else default_intrinsics()
         self.min_inliers = float(min_inliers)
         self.min_outline_inliers = float(min_outline_inliers)
-        self.min_lock_outline = float(min_lock_outline)
         self.max_correction = np.asarray(max_correction, float)
         self.pad_px = int(pad_px)
         self.min_points = int(min_points)
@@ -281,7 +269,7 @@ class PartAlignedEstimator:
 
     def _acquire(self, image, cnn_pose):
         """Acquiring (or the track lost): the alignment with the most inliers that agrees
-        with the CNN (None unless the part's outline fits where it puts the part), from where the part's outline fits from the CNN's pose (a start only:
+        with the CNN, from where the part's outline fits from the CNN's pose (a start only:
         the goal's points must still fit after it, so min_inliers will do), from the CNN's
         motion, and from the chamfer search's best starts around it."""
         goal_pose, points, normals, k = self._goal
@@ -301,21 +289,7 @@ class PartAlignedEstimator:
         # full resolution stays on the part.
         fine = [pyramid[-1][:4] + (FINE_RADII,)]
         tries = [(starts[0], pyramid, MAX_SETTLE)] + [(w, fine, FINE_SETTLE) for w in starts]
-        best = self._best(tries, motion)
-        return best if best is not None and self._outline_fits(image, best[0]) else None
-
-    def _outline_fits(self, image, warp):
-        """Whether at least ``min_lock_outline`` of the part's outline lies on an edge of
-        ``image`` where the goal's points moved by ``warp`` put the part (its outline seen
-        from the pose that gives); the fraction goes to ``last_stats['outline']``."""
-        goal_pose, _, _, k = self._goal
-        pose = compose_motion(goal_pose, motion_from_warp(warp, goal_pose[2], k['fx']))
-        outline, normals = self._outline(pose, k)
-        pyramid = self._search_region(image, [outline], k, OUTLINE_CHECK_LEVELS)
-        identity = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-        fraction = edge_fraction(outline, normals, pyramid, identity)
-        self.last_stats['outline'] = fraction
-        return fraction >= self.min_lock_outline
+        return self._best(tries, motion)
 
     def _predicted_warp(self):
         """The next frame's warp while tracking: the last one moved as from the one before."""
