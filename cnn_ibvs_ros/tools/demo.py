@@ -347,8 +347,8 @@ def _run(args):
                 recorder = BagRecorder(driver, out / 'bag')
                 recorder.start()
             driver.spin_until(lambda: driver.truth is not None, 60, 'the simulator')
-            # The estimator answers parameter calls only once its model is loaded (the
-            # constructor's last step publishes the latched "no goal" state): wait for that.
+            # The estimator serves parameter calls only once its constructor has loaded the
+            # model, right after which it publishes the latched "no goal": wait for that.
             driver.spin_until(lambda: driver.goal_estimates > 0, 120,
                               'the pose estimator to load its model (pose_estimate/goal)')
             method_now = None
