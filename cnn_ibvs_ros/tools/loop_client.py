@@ -3,6 +3,12 @@
 Shared by ``cnn_ibvs demo`` and ``cnn_ibvs bench-loop``: its own executor, blocking waits
 with a deadline, service calls, and the two calls a stack makes on the loop
 (``/pose_estimator/capture_goal`` and ``/servo_controller/enable``).
+
+Calls are re-sent while no reply comes: with Fast DDS a server whose response writer has not
+yet matched the client's response reader (100 ms after the request) drops the reply, which
+on a loaded machine happens after start-up or a restart (ros2/rmw_fastrtps#842). Every
+service called here is safe to repeat; a repeated ``mh5_sim/randomize_scene`` draws again,
+and its reply says what is in effect.
 """
 import time
 
@@ -13,6 +19,8 @@ from std_srvs.srv import SetBool, Trigger
 # A deadlock guard, not a performance limit: a loaded 2-core VM running three nodes and the
 # simulator once took more than 10 s to answer a parameter call.
 SERVICE_TIMEOUT_S = 30.0
+# first wait for a reply before the request is sent again; it doubles with every resend
+RESEND_AFTER_S = 2.0
 
 
 class LoopClient(Node):
@@ -41,12 +49,27 @@ class LoopClient(Node):
         end = time.monotonic() + seconds
         self.spin_until(lambda: time.monotonic() > end, seconds + 5, f'{seconds:g} s of spinning')
 
-    def call(self, client, request, timeout=SERVICE_TIMEOUT_S):
-        """Call a service and return its response (TimeoutError if none comes)."""
+    def call(self, client, request, timeout=SERVICE_TIMEOUT_S, resend_after=RESEND_AFTER_S):
+        """Call a service and return its response, re-sending while none comes (see above).
+
+        TimeoutError if the service is not there or no reply comes within ``timeout``.
+        """
+        deadline = time.monotonic() + timeout
         self.spin_until(client.service_is_ready, timeout, f'service {client.srv_name}')
-        future = client.call_async(request)
-        self.spin_until(future.done, timeout, f'a reply from {client.srv_name}')
-        return future.result()
+        while True:
+            future = client.call_async(request)
+            wait = min(resend_after, deadline - time.monotonic())
+            try:
+                self.spin_until(future.done, max(wait, 0.0), f'a reply from {client.srv_name}')
+                return future.result()
+            except TimeoutError:
+                client.remove_pending_request(future)
+                if time.monotonic() >= deadline:
+                    raise TimeoutError(f'timed out after {timeout:g} s waiting for a reply '
+                                       f'from {client.srv_name}') from None
+            self.get_logger().warning(f'no reply from {client.srv_name} in {resend_after:g} s: '
+                                      'sending the request again')
+            resend_after *= 2
 
     def set_enabled(self, on):
         """Enable or disable the controller; RuntimeError if it refuses."""
