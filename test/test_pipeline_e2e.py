@@ -86,6 +86,30 @@ def test_collect_train_evaluate(tmp_path, capsys):
     assert 'training dataset' in captured.err
 
 
+def test_training_can_start_from_a_checkpoint(tmp_path, capsys):
+    """``train --init``: the weights are the checkpoint's (a learning rate of ~0 leaves them
+    so), its path is recorded; another network's checkpoint is refused with what differs."""
+    data_dir, first, tuned = tmp_path / 'data', tmp_path / 'first.pt', tmp_path / 'tuned.pt'
+    assert cli.main(['collect', '--out', str(data_dir), '--samples', '10', '--seed', '5',
+                     '--width', '96', '--height', '72', '--workers', '1']) == 0
+    common = ['--dataset', str(data_dir), '--epochs', '1', '--batch-size', '4', '--val', '2',
+              '--threads', '1', '--device', 'cpu', '--no-plot', '--no-geometric']
+    assert cli.main(['train', *common, '--out', str(first)]) == 0
+    assert cli.main(['train', *common, '--out', str(tuned), '--init', str(first),
+                     '--lr', '1e-12']) == 0
+    before, after = (load_estimator(path, device='cpu') for path in (first, tuned))
+    for (name, a), b in zip(before.model.stream.named_parameters(),
+                            after.model.stream.parameters()):
+        torch.testing.assert_close(a, b, atol=1e-6, rtol=0, msg=name)
+    assert after.metadata['metadata']['training']['init'] == str(first)
+    assert before.metadata['metadata']['training']['init'] is None
+    capsys.readouterr()
+    assert cli.main(['train', *common, '--out', str(tmp_path / 'refused.pt'),
+                     '--init', str(BASE_FRAME_MODEL)]) == 1
+    assert 'differs from this training' in capsys.readouterr().err
+    assert not (tmp_path / 'refused.pt').exists()
+
+
 def test_cli_errors_are_one_line_messages(tmp_path, capsys):
     assert cli.main(['evaluate', '--model', str(tmp_path / 'missing.pt'), '--no-plot']) == 1
     assert 'missing.pt: no such checkpoint file' in capsys.readouterr().err

@@ -212,6 +212,18 @@ def test_scene_randomisation_is_seeded_and_reports_what_it_drew(sim):
     sim.reset_scene()
 
 
+def test_the_training_variants_never_draw_the_evaluation_surface(sim):
+    """``train_wide`` is ``train`` and four more surfaces; neither shares one with ``eval``, and
+    every surface exists in the scene and is drawn."""
+    from cnn_ibvs_ros.simulation.sim import PLATFORM_MATERIALS
+    train, wide, held_out = (set(PLATFORM_MATERIALS[v]) for v in ('train', 'train_wide', 'eval'))
+    assert train < wide and len(wide - train) == 4 and not (wide & held_out)
+    rng = np.random.default_rng(6)
+    drawn = {sim.randomize_appearance(rng, 'train_wide')['platform_surface'] for _ in range(60)}
+    assert drawn == wide
+    sim.reset_scene()
+
+
 def test_camera_noise_reaches_every_channel():
     from cnn_ibvs_ros.simulation.sim import add_camera_noise
     image = np.full((60, 80, 3), 128, np.uint8)

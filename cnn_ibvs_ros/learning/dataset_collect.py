@@ -473,7 +473,8 @@ def add_arguments(parser):
     parser.add_argument('--negatives', type=float,
                         help='fraction of negative images, frame part (config: negatives)')
     parser.add_argument('--variant', choices=SCENE_VARIANTS,
-                        help='randomisation set: train or eval, disjoint surfaces (config: variant)')
+                        help='randomisation set: train, train_wide (more surfaces) or eval; no '
+                             'training set shares a surface with eval (config: variant)')
     parser.add_argument('--part-offset', type=float,
                         help='max |part centre - nominal| per axis, m (config: part_offset_m)')
     parser.add_argument('--width', type=int, help='image width in pixels (config: sim.width)')

@@ -27,6 +27,9 @@ Part datasets also get geometric augmentation (``--geometric``, on by default fo
 half turns and zoom-ins of the images with the exact poses they imply
 (:mod:`cnn_ibvs_ros.learning.geometric_augment`), so the network sees every scene at more
 headings and standoffs.  ``--dataset`` takes several directories, trained on as one.
+``--init CHECKPOINT`` starts from a checkpoint's weights instead of a random init (fine-tuning,
+e.g. the shipped model on more varied data): the same preset, head and pose ranges, else an
+error says which differs.
 
 Next to the checkpoint ``<out>`` it writes ``<out stem>.history.csv`` (per-epoch loss, validation
 MAE per DOF in mm / deg, learning rate, time) and ``<out stem>.loss.png``.
@@ -250,11 +253,12 @@ def plot_history(path, history):
 
 
 def train(dataset_dir, out, preset='default', samples=None, val=None, seed=0, device='auto',
-          progress=True, plot=True, garbage=None, **recipe_overrides):
+          progress=True, plot=True, garbage=None, init=None, **recipe_overrides):
     """Train a PoseNet of ``preset`` on a dataset; write the best checkpoint to ``out``.
 
     ``recipe_overrides`` replace entries of ``RECIPES[preset]`` (None values are ignored);
-    ``garbage`` is the share of synthetic garbage frames per batch (part head only).
+    ``garbage`` is the share of synthetic garbage frames per batch (part head only);
+    ``init``: a checkpoint whose weights the network starts from (see the module docstring).
     Returns a summary dict (best epoch, validation metrics, timings, file paths); under
     torchrun only rank 0 returns one (the others return None).
     """
@@ -292,6 +296,8 @@ def train(dataset_dir, out, preset='default', samples=None, val=None, seed=0, de
 
     network = build_network(preset, head=head)
     normalizer = PoseNormalizer(data.pose_ranges)
+    if init is not None:
+        _load_initial_weights(network, normalizer, init, preset)
     model = TwoStreamNet(network, normalizer).to(device)
     stream = dist.wrap(network)
     images = np.concatenate([d.images(resize_images, network.input_size, progress=progress)
@@ -358,8 +364,8 @@ def train(dataset_dir, out, preset='default', samples=None, val=None, seed=0, de
                 best = {'epoch': epoch, 'val_loss': val_loss, 'val_stats': stats,
                         'validity': checks}
                 save_checkpoint(out, network, normalizer, _checkpoint_metadata(
-                    datasets, count, val_count, seed, recipe, device, best, train_loss,
-                    dist.world))
+                    datasets, count, val_count, seed, dict(recipe, init=init and str(init)),
+                    device, best, train_loss, dist.world))
             write_history(history_path, history)
             bar.set_postfix_str(f'loss {train_loss:.2e} val {val_loss:.2e} | {format_mae(stats)}')
         dist.barrier()
@@ -376,6 +382,23 @@ def train(dataset_dir, out, preset='default', samples=None, val=None, seed=0, de
             'last_train_loss': history[-1]['train_loss'],
             'seconds': round(time.monotonic() - start, 1), 'train_samples': len(train_idx),
             'val_samples': val_count, 'epochs': recipe['epochs'], 'processes': dist.world}
+
+
+def _load_initial_weights(network, normalizer, path, preset):
+    """Copy a checkpoint's weights into ``network``; ValueError if it is another network."""
+    from cnn_ibvs_ros.learning.checkpoint import CheckpointError, load_checkpoint
+    try:
+        model, info = load_checkpoint(path)
+    except CheckpointError as exc:
+        raise ValueError(f'--init: {exc}') from None
+    theirs, ours = model.normalizer.to_dict(), normalizer.to_dict()
+    for what, mine, other in (('preset', preset, info['preset']),
+                              ('config', network.config, model.stream.config),
+                              ('pose ranges', ours, theirs)):
+        if mine != other:
+            raise ValueError(f'--init {path}: its {what} {other} differs from this '
+                             f"training's {mine}")
+    network.load_state_dict(model.stream.state_dict())
 
 
 def _checkpoint_metadata(datasets, count, val_count, seed, recipe, device, best, train_loss,
@@ -432,6 +455,9 @@ def add_arguments(parser):
                         help='seed of split, init and shuffling (default: 0)')
     add_torch_arguments(parser)
     parser.add_argument('--no-plot', action='store_true', help='skip the loss-curve PNG')
+    parser.add_argument('--init', type=Path, default=None,
+                        help='start from this checkpoint\'s weights (fine-tuning; same preset, '
+                             'head and pose ranges)')
 
 
 def run(args):
@@ -443,7 +469,7 @@ def run(args):
                        epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                        weight_decay=args.weight_decay, momentum=args.momentum,
                        optimizer=args.optimizer, schedule=args.schedule, augment=args.augment,
-                       geometric=args.geometric, garbage=args.garbage)
+                       geometric=args.geometric, garbage=args.garbage, init=args.init)
     except (ValueError, DatasetError) as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 1

@@ -81,7 +81,7 @@ SIM_PARAMETERS = {
 # name -> (default, description); the scene changes of ~/randomize_scene and the camera noise.
 SCENE_PARAMETERS = {
     'scene_variant': ('eval', "surfaces ~/randomize_scene draws from: 'eval' (none of them is in "
-                              "the shipped model's training images) or 'train'"),
+                              "any training images), 'train' or 'train_wide'"),
     'distractors': ([0, 5], 'least and most distractor objects ~/randomize_scene puts on the '
                             'platform [min, max], 0..5'),
     'randomize_lights': (True, '~/randomize_scene also draws lights, colours and the surface'),

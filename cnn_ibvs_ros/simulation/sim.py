@@ -77,8 +77,10 @@ PART_OUTLINE_Z = 0.008
 HIDDEN_Z = -1.0   # z of an object taken out of the scene (under the floor)
 DISTRACTORS = tuple(f'distractor_{i}' for i in range(5))
 # Platform materials drawn by randomize_scene: training and evaluation never share one.
-PLATFORM_MATERIALS = {'train': ('platform', 'platform_speckle', 'platform_checker',
-                                'platform_gradient'),
+_TRAIN_SURFACES = ('platform', 'platform_speckle', 'platform_checker', 'platform_gradient')
+PLATFORM_MATERIALS = {'train': _TRAIN_SURFACES,
+                      'train_wide': _TRAIN_SURFACES + ('platform_stripes', 'platform_blotches',
+                                                       'platform_dark', 'platform_bright'),
                       'eval': ('platform_eval',)}
 SCENE_VARIANTS = tuple(PLATFORM_MATERIALS)
 

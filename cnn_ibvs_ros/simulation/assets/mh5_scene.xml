@@ -61,6 +61,21 @@
     <texture name="platform_gradient" type="2d" builtin="gradient" rgb1="0.60 0.58 0.55"
              rgb2="0.30 0.31 0.33" width="256" height="256"/>
     <material name="platform_gradient" texture="platform_gradient" texrepeat="1 1" specular="0.2"/>
+    <!-- More training surfaces ("train_wide" variant: the four above and these), none with the
+         evaluation surface's grid lines: straight stripes, coarse blotches, a dark and a
+         bright surface. -->
+    <texture name="platform_stripes" type="2d" builtin="checker" rgb1="0.54 0.53 0.51"
+             rgb2="0.40 0.40 0.41" width="256" height="256"/>
+    <material name="platform_stripes" texture="platform_stripes" texrepeat="0.5 9" specular="0.1"/>
+    <texture name="platform_blotches" type="2d" builtin="flat" mark="random" random="0.3"
+             rgb1="0.48 0.47 0.45" rgb2="0.48 0.47 0.45" markrgb="0.36 0.35 0.34" width="48" height="48"/>
+    <material name="platform_blotches" texture="platform_blotches" texrepeat="1 1" specular="0.1"/>
+    <texture name="platform_dark" type="2d" builtin="flat" mark="random" random="0.01"
+             rgb1="0.22 0.22 0.23" rgb2="0.22 0.22 0.23" markrgb="0.45 0.45 0.45" width="512" height="512"/>
+    <material name="platform_dark" texture="platform_dark" texrepeat="1 1" specular="0.2"/>
+    <texture name="platform_bright" type="2d" builtin="flat" mark="random" random="0.02"
+             rgb1="0.80 0.79 0.76" rgb2="0.80 0.79 0.76" markrgb="0.62 0.62 0.60" width="512" height="512"/>
+    <material name="platform_bright" texture="platform_bright" texrepeat="1 1" specular="0.1"/>
     <texture name="platform_eval" type="2d" builtin="flat" mark="cross" random="0.02"
              rgb1="0.47 0.48 0.50" rgb2="0.47 0.48 0.50" markrgb="0.30 0.30 0.32" width="512" height="512"/>
     <material name="platform_eval" texture="platform_eval" texrepeat="3 2" specular="0.15"/>
