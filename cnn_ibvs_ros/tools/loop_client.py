@@ -6,12 +6,16 @@ with a deadline, service calls, and the two calls a stack makes on the loop
 
 Calls are re-sent while no reply comes: with Fast DDS a server whose response writer has not
 yet matched the client's response reader (100 ms after the request) drops the reply, which
-on a loaded machine happens after start-up or a restart (ros2/rmw_fastrtps#842). Every
-service called here is safe to repeat; a repeated ``mh5_sim/randomize_scene`` draws again,
-and its reply says what is in effect.
+on a loaded machine happens after start-up or a restart (ros2/rmw_fastrtps#842). The
+parameter services, ``capture_goal``, the simulator's and ``enable`` with ``false`` are safe
+to repeat (a repeated ``mh5_sim/randomize_scene`` draws again, and its reply says what is in
+effect). ``enable`` with ``true`` also clears a latched fault, so it is sent again only while
+the controller's ``/diagnostics`` say it is still disabled: a fault latched after the first
+request took effect must never be cleared by its copy.
 """
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import SetBool, Trigger
@@ -21,6 +25,9 @@ from std_srvs.srv import SetBool, Trigger
 SERVICE_TIMEOUT_S = 30.0
 # first wait for a reply before the request is sent again; it doubles with every resend
 RESEND_AFTER_S = 2.0
+# a controller status received this long after an enable request was sent reflects it (the
+# controller publishes on every change and at 1 Hz)
+STATUS_AFTER_S = 1.0
 
 
 class LoopClient(Node):
@@ -31,8 +38,16 @@ class LoopClient(Node):
         self._check = check
         self.capture_client = self.create_client(Trigger, 'pose_estimator/capture_goal')
         self.enable_client = self.create_client(SetBool, 'servo_controller/enable')
+        self._controller_status = None    # (wall time, {key: value}) of its latest diagnostics
+        self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
+
+    def _on_diagnostics(self, msg):
+        for status in msg.status:
+            if status.name.endswith('servo_controller: servo'):
+                self._controller_status = (time.monotonic(),
+                                           {kv.key: kv.value for kv in status.values})
 
     def spin_until(self, condition, timeout, what):
         """Spin until ``condition()``; TimeoutError naming ``what`` otherwise."""
@@ -49,33 +64,58 @@ class LoopClient(Node):
         end = time.monotonic() + seconds
         self.spin_until(lambda: time.monotonic() > end, seconds + 5, f'{seconds:g} s of spinning')
 
-    def call(self, client, request, timeout=SERVICE_TIMEOUT_S, resend_after=RESEND_AFTER_S):
+    def call(self, client, request, timeout=SERVICE_TIMEOUT_S, resend_after=RESEND_AFTER_S,
+             on_no_reply=None):
         """Call a service and return its response, re-sending while none comes (see above).
 
+        ``on_no_reply(sent_at)`` (default: always True) decides each time a reply is overdue:
+        True sends the request again, False waits on for this one's reply, and anything else is
+        returned as the call's response (the request took effect, its reply was lost).
         TimeoutError if the service is not there or no reply comes within ``timeout``.
         """
         deadline = time.monotonic() + timeout
         self.spin_until(client.service_is_ready, timeout, f'service {client.srv_name}')
+        future, sent_at = client.call_async(request), time.monotonic()
         while True:
-            future = client.call_async(request)
-            wait = min(resend_after, deadline - time.monotonic())
-            try:
-                self.spin_until(future.done, max(wait, 0.0), f'a reply from {client.srv_name}')
+            until = min(time.monotonic() + resend_after, deadline)
+            self.spin_until(lambda: future.done() or time.monotonic() >= until, timeout + 5,
+                            f'a reply from {client.srv_name}')
+            if future.done():
                 return future.result()
-            except TimeoutError:
+            if time.monotonic() >= deadline:
                 client.remove_pending_request(future)
-                if time.monotonic() >= deadline:
-                    raise TimeoutError(f'timed out after {timeout:g} s waiting for a reply '
-                                       f'from {client.srv_name}') from None
+                raise TimeoutError(f'timed out after {timeout:g} s waiting for a reply from '
+                                   f'{client.srv_name}')
+            verdict = True if on_no_reply is None else on_no_reply(sent_at)
+            if verdict is False:
+                continue
+            client.remove_pending_request(future)
+            if verdict is not True:
+                return verdict
             self.get_logger().warning(f'no reply from {client.srv_name} in {resend_after:g} s: '
                                       'sending the request again')
+            future, sent_at = client.call_async(request), time.monotonic()
             resend_after *= 2
 
-    def set_enabled(self, on):
+    def set_enabled(self, on, timeout=SERVICE_TIMEOUT_S):
         """Enable or disable the controller; RuntimeError if it refuses."""
-        response = self.call(self.enable_client, SetBool.Request(data=on))
+        response = self.call(self.enable_client, SetBool.Request(data=on), timeout,
+                             on_no_reply=self._enable_taken if on else None)
         if not response.success:
             raise RuntimeError(f'servo_controller refused enable={on}: {response.message}')
+
+    def _enable_taken(self, sent_at):
+        """An overdue enable=true: send it again only while the controller still reports
+        itself disabled; where it reports enabled and no fault, the request took effect."""
+        received, values = self._controller_status or (0.0, {})
+        if received < sent_at + STATUS_AFTER_S:
+            return False                      # nothing that reflects the request yet: wait
+        if values.get('enabled') == 'False':
+            return True
+        if values.get('state') != 'fault':
+            return SetBool.Response(success=True, message=(
+                f"reply lost; /diagnostics: enabled, {values.get('state')}"))
+        return False                          # a fault since: never cleared by a copy
 
     def request_goal_capture(self, timeout=20.0, retry_every=0.05):
         """Make the estimator's latest frame the goal, retrying while it has no frame yet."""
