@@ -20,8 +20,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import SetBool, Trigger
 
-# A deadlock guard, not a performance limit: a loaded 2-core VM running three nodes and the
-# simulator once took more than 10 s to answer a parameter call.
+# A deadlock guard, not a performance limit (every service here answers in milliseconds).
 SERVICE_TIMEOUT_S = 30.0
 # first wait for a reply before the request is sent again; it doubles with every resend
 RESEND_AFTER_S = 2.0
