@@ -55,9 +55,24 @@ class DroppingServer:
         self.node.destroy_node()
 
 
-@pytest.fixture
-def client(ros_context):
-    node = LoopClient('probe', context=ros_context)
+def _loop_client(context):
+    return LoopClient('probe', context=context)
+
+
+def _latency_probe(context):
+    from cnn_ibvs_ros.tools.bench_loop import LatencyProbe
+    return LatencyProbe(context=context)
+
+
+def _fault_driver(context):
+    from cnn_ibvs_ros.tools.faults import FaultDriver
+    return FaultDriver(context=context)
+
+
+# the tools' own clients too: each reads /diagnostics through LoopClient's one subscription
+@pytest.fixture(params=[_loop_client, _latency_probe, _fault_driver])
+def client(ros_context, request):
+    node = request.param(ros_context)
     yield node
     node.destroy_node()
 

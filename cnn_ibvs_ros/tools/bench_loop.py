@@ -26,7 +26,6 @@ import sys
 import time
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
@@ -59,15 +58,13 @@ class LatencyProbe(LoopClient):
                 ('truth', PoseStamped, 'ground_truth/camera_pose', 10)):
             self.create_subscription(msg_type, topic, self._recorder(kind), qos)
         self.stages = {}     # node role ('estimator', 'servo') -> {stage: 'p50/p99'}
-        self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
 
-    def _on_diagnostics(self, msg):
-        for status in msg.status:
-            role = status.name.rpartition(': ')[2]
-            stages = {kv.key[:-len(STAGE_SUFFIX)]: kv.value for kv in status.values
-                      if kv.key.endswith(STAGE_SUFFIX)}
-            if stages:
-                self.stages[role] = stages
+    def on_diagnostic_status(self, status):
+        role = status.name.rpartition(': ')[2]
+        stages = {kv.key[:-len(STAGE_SUFFIX)]: kv.value for kv in status.values
+                  if kv.key.endswith(STAGE_SUFFIX)}
+        if stages:
+            self.stages[role] = stages
 
     def _recorder(self, kind):
         table = self.arrivals[kind]

@@ -35,7 +35,6 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
@@ -44,7 +43,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Bool
 
 from cnn_ibvs_ros.nodes.image_conversion import rgb_to_image_msg
-from cnn_ibvs_ros.tools.loop_client import LoopClient
+from cnn_ibvs_ros.tools.loop_client import CONTROLLER_STATUS, LoopClient
 from cnn_ibvs_ros.nodes.msg_conversions import pose4_to_pose_stamped, pose_stamped_to_pose4
 from cnn_ibvs_ros.core.pose import pose_error
 from cnn_ibvs_ros.tools.processes import NodeGroup
@@ -97,7 +96,6 @@ class FaultDriver(LoopClient):
         # stale one
         self.create_subscription(PoseStamped, 'ground_truth/camera_pose', self._on_truth,
                                  QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
-        self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
         self.create_subscription(PoseWithCovarianceStamped, 'pose_estimate/current',
                                  lambda m: self.estimate_times.append(time.monotonic()), 10)
         self.create_subscription(Bool, 'servo/converged', self._on_converged, LATCHED)
@@ -126,13 +124,12 @@ class FaultDriver(LoopClient):
         self.truth_count += 1
         del self.truths[:-2000]
 
-    def _on_diag(self, msg):
-        for status in msg.status:
-            if status.name.endswith('servo_controller: servo'):
-                state = next((kv.value for kv in status.values if kv.key == 'state'), '')
-                self.states.append((time.monotonic(), state, status.message))
-                self.diag_times.append(time.monotonic())
-                del self.states[:-500]
+    def on_diagnostic_status(self, status):
+        if status.name.endswith(CONTROLLER_STATUS):
+            state = next((kv.value for kv in status.values if kv.key == 'state'), '')
+            self.states.append((time.monotonic(), state, status.message))
+            self.diag_times.append(time.monotonic())
+            del self.states[:-500]
 
     def _on_converged(self, msg):
         self.converged = msg.data

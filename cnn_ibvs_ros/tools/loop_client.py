@@ -27,6 +27,8 @@ RESEND_AFTER_S = 2.0
 # a controller status received this long after an enable request was sent reflects it (the
 # controller publishes on every change and at 1 Hz)
 STATUS_AFTER_S = 1.0
+# how the servo_controller's /diagnostics status name ends (the node's name, any namespace)
+CONTROLLER_STATUS = 'servo_controller: servo'
 
 
 class LoopClient(Node):
@@ -44,9 +46,13 @@ class LoopClient(Node):
 
     def _on_diagnostics(self, msg):
         for status in msg.status:
-            if status.name.endswith('servo_controller: servo'):
+            if status.name.endswith(CONTROLLER_STATUS):
                 self._controller_status = (time.monotonic(),
                                            {kv.key: kv.value for kv in status.values})
+            self.on_diagnostic_status(status)
+
+    def on_diagnostic_status(self, status):
+        """Called with every status on /diagnostics (this node's one subscription to it)."""
 
     def spin_until(self, condition, timeout, what):
         """Spin until ``condition()``; TimeoutError naming ``what`` otherwise."""
