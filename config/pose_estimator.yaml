@@ -6,6 +6,9 @@
 /**/pose_estimator:  # any namespace
   ros__parameters:
     model_path: ''          # checkpoint (.pt); '' = the shipped model cnn_ibvs_ros/learning/models/default.pt
+    crop_model_path: ''     # the crop stage (a second CNN on a full-resolution crop around the part,
+                            # refining the CNN's pose and deciding validity; methods cnn and
+                            # cnn_aligned): '' = the shipped models/crop.pt, 'none' = off
     device: auto            # auto | cpu | cuda | cuda:N  (auto = cuda when available)
     torch_threads: 1        # CPU threads for torch on the worker (0 = torch's default: all cores).
                             # 1 is as fast for this small network and leaves the other cores to the

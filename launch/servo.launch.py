@@ -69,6 +69,10 @@ def generate_launch_description():
             'model_path', default_value=estimator_config.get('model_path', ''),
             description="CNN checkpoint (.pt) of the pose estimator; '' = the shipped model"),
         DeclareLaunchArgument(
+            'crop_model_path', default_value=estimator_config.get('crop_model_path', ''),
+            description="checkpoint of the estimator's crop stage; '' = the shipped one, "
+                        "'none' = no crop stage"),
+        DeclareLaunchArgument(
             'method', default_value=estimator_config.get('method', 'cnn'),
             description='the estimator: cnn_aligned (the network refined by edge registration; '
                         'part-relative models), cnn (the network alone; any model) or orb'),
@@ -105,6 +109,8 @@ def generate_launch_description():
             parameters=[estimator_config, {
                 'use_sim_time': use_sim_time,
                 'model_path': ParameterValue(LaunchConfiguration('model_path'), value_type=str),
+                'crop_model_path': ParameterValue(LaunchConfiguration('crop_model_path'),
+                                                  value_type=str),
                 'method': ParameterValue(LaunchConfiguration('method'), value_type=str),
             }],
             remappings=[('camera/image_raw', LaunchConfiguration('camera_topic'))]),

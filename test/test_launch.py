@@ -11,8 +11,8 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCH_FILE = ROOT / 'launch' / 'servo.launch.py'
 NODES = ('mh5_sim', 'pose_estimator', 'servo_controller')
-ARGUMENTS = {'start_sim', 'use_sim_time', 'model_path', 'method', 'namespace', 'camera_topic',
-             'robot_state_publisher'}
+ARGUMENTS = {'start_sim', 'use_sim_time', 'model_path', 'crop_model_path', 'method', 'namespace',
+             'camera_topic', 'robot_state_publisher'}
 OPTIONAL = {'robot_state_publisher': 'robot_state_publisher'}   # executable -> its package
 
 
@@ -115,10 +115,12 @@ def test_generate_launch_description_where_launch_ros_is_installed(monkeypatch):
     arguments = {a.name: a for a in description.entities if isinstance(a, DeclareLaunchArgument)}
     assert set(arguments) == ARGUMENTS
     context = LaunchContext()
-    for name in ('start_sim', 'model_path', 'method', 'namespace', 'camera_topic'):
+    for name in ('start_sim', 'model_path', 'crop_model_path', 'method', 'namespace',
+                 'camera_topic'):
         arguments[name].visit(context)
     assert context.launch_configurations['start_sim'] == 'true'
     assert context.launch_configurations['model_path'] == ''
+    assert context.launch_configurations['crop_model_path'] == ''     # the shipped crop stage
     assert context.launch_configurations['method'] == 'cnn_aligned'   # the shipped config's
     arguments['use_sim_time'].visit(context)
     assert context.launch_configurations['use_sim_time'] == 'true'   # follows start_sim

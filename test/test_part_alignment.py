@@ -171,6 +171,45 @@ def test_a_track_outlives_a_wild_cnn_but_not_an_invalid_one(renders, monkeypatch
     assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
 
 
+class StubCropStage(StubCNN):
+    """A coarse stage that can also check a known pose (as the crop stage): records the
+    poses it was asked about and answers with the validity it is given."""
+
+    def __init__(self):
+        super().__init__()
+        self.near_valid, self.asked = [], []
+
+    def estimate_near(self, image, pose):
+        self.asked.append(np.array(pose))
+        valid = self.near_valid.pop(0)
+        return Estimate(np.asarray(pose, float), valid, 0.95 if valid else 0.2, PART_FRAME,
+                        np.full(4, 1e-4), '' if valid else 'crop: part not in view')
+
+
+def test_a_tracked_frame_is_checked_at_the_tracked_pose_alone(renders):
+    """With a coarse stage that checks a known pose, tracking runs no first network: the
+    crop stage looks at the tracked pose and its validity decides; invalid ends the lock."""
+    (goal_img, cur_img), (goal_true, cur_true) = renders
+    coarse = StubCropStage()
+    estimator = PartAlignedEstimator(coarse)
+    coarse.poses = [(goal_true, True), (cur_true, True), (cur_true, True)]
+    coarse.near_valid = [True, False]
+    goal = estimator.estimate_goal(goal_img)
+    estimator.estimate(cur_img)                      # acquired: the coarse estimate, no check
+    assert estimator.last_stats['aligned'] and not coarse.asked and len(coarse.poses) == 1
+    estimate = estimator.estimate(cur_img)           # tracked: checked where it tracked
+    assert estimate.valid and estimator.last_stats['aligned'] and estimate.confidence == 0.95
+    assert len(coarse.poses) == 1 and len(coarse.asked) == 1     # the first stage not run
+    np.testing.assert_allclose(coarse.asked[0], estimate.pose)
+    error = _motion_error(estimate, goal, cur_true, goal_true)
+    assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
+    estimate = estimator.estimate(cur_img)           # the check says no: invalid, lock ended
+    assert not estimate.valid and estimate.reason == 'crop: part not in view'
+    assert estimator._track is None and len(coarse.poses) == 1
+    estimate = estimator.estimate(cur_img)           # acquired afresh from the coarse stage
+    assert estimator.last_stats['aligned'] and not coarse.poses
+
+
 def test_a_lost_track_is_acquired_again(renders):
     """A track that no longer fits (here: a start 15 px off) falls back to the acquisition."""
     (goal_img, cur_img), (goal_true, cur_true) = renders

@@ -77,6 +77,15 @@ def test_collect_train_evaluate(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out)
     assert report['method'] == 'cnn_aligned' and set(report['stats']) == {'x', 'y', 'z', 'rz'}
     assert 0 <= report['refined']['images'] <= report['refined']['of'] <= 4
+    assert report['crop_model'].endswith('crop.pt')      # from the shipped crop stage's pose
+
+    # The CNN with its crop stage, one image at a time, garbage frames included.
+    assert cli.main(['evaluate', '--model', str(model), '--samples', '4', '--seed', '77',
+                     '--workers', '1', '--device', 'cpu', '--no-plot', '--garbage', '4',
+                     '--method', 'cnn_crop', '--json']) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report['method'] == 'cnn_crop' and 'garbage_false_accept' in report['validity']
+    assert 'refined' not in report
 
     # The same figures from the stored dataset, as a table.
     assert cli.main(['evaluate', '--model', str(model), '--dataset', str(data_dir),
@@ -117,6 +126,9 @@ def test_cli_errors_are_one_line_messages(tmp_path, capsys):
                      '--no-plot']) == 1
     assert "needs a part-relative model (frame 'part'), not frame 'base_link'" in \
         capsys.readouterr().err
+    assert cli.main(['evaluate', '--method', 'cnn_crop', '--crop-model', 'none',
+                     '--no-plot']) == 1
+    assert 'needs a crop stage' in capsys.readouterr().err
     assert cli.main(['train', '--dataset', str(tmp_path / 'nothing')]) == 1
     assert 'no such dataset directory' in capsys.readouterr().err
 

@@ -102,7 +102,9 @@ class Harness:
     """The node under test plus a 'tester' node with the other ends of its interface."""
 
     def __init__(self, context, model_path, **params):
-        params = {'model_path': str(model_path), 'device': 'cpu', 'torch_threads': 1, **params}
+        # (no crop stage unless a test asks: the stub models' poses are not a part's)
+        params = {'model_path': str(model_path), 'device': 'cpu', 'torch_threads': 1,
+                  'crop_model_path': 'none', **params}
         overrides = [Parameter(name, value=value) for name, value in params.items()]
         self.node = PoseEstimatorNode(context=context, parameter_overrides=overrides)
         self.tester = rclpy.create_node('tester', context=context)
@@ -401,6 +403,19 @@ def test_valid_part_estimates_are_sent_on_tf_from_the_camera_frame(make_harness,
     t, r = tf.transform.translation, tf.transform.rotation
     np.testing.assert_allclose([t.x, t.y, t.z], expected.translation, atol=1e-9)
     np.testing.assert_allclose([r.x, r.y, r.z, r.w], expected.rotation, atol=1e-9)
+
+
+def test_the_shipped_crop_stage_decides_validity(make_harness, sure_model_path, tmp_path):
+    """By default a part-relative model gets the shipped crop stage, and it has the last
+    word: a first network sure of a part that is not there is overruled."""
+    from cnn_ibvs_ros.learning.checkpoint import CheckpointError
+    h = make_harness(model=sure_model_path, crop_model_path='')
+    msg = h.estimate_for(rgb_to_image_msg(CURRENT, stamp(1), 'camera_optical_frame'))
+    assert not pose_cov_stamped_to_estimate(msg)[1]
+    response = h.trigger('capture_goal')            # the same frame as the goal: refused
+    assert not response.success and 'crop confidence' in response.message
+    with pytest.raises(CheckpointError, match='missing.pt: no such checkpoint file'):
+        make_harness(model=sure_model_path, crop_model_path=str(tmp_path / 'missing.pt'))
 
 
 def test_diagnostics_report_missing_frames_and_the_latest_validity(make_harness, blind_model_path):

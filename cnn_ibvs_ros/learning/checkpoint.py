@@ -178,8 +178,9 @@ class _Outputs(torch.nn.Module):
         return self.model.outputs(images)
 
 
-def optimized_for_cpu(model, input_size):
-    """A frozen, inference-optimised TorchScript of ``model.outputs`` for one CPU image, or None.
+def optimized_for_cpu(module, input_size):
+    """A frozen, inference-optimised TorchScript of ``module`` (its forward: one CPU image of
+    ``input_size`` -> a tensor or a tuple of tensors), or None.
 
     ``torch.jit.optimize_for_inference`` folds batch norm into the convolutions and picks
     oneDNN kernels (on this VM 26 % less time per frame at p50 and 35 % at p99 with frames
@@ -192,14 +193,15 @@ def optimized_for_cpu(model, input_size):
     try:
         with warnings.catch_warnings(), torch.inference_mode():
             warnings.simplefilter('ignore')     # TracerWarning: constants baked in, as intended
-            traced = torch.jit.trace(_Outputs(model).eval(), probe, check_trace=False)
+            traced = torch.jit.trace(module.eval(), probe, check_trace=False)
             fast = torch.jit.optimize_for_inference(torch.jit.freeze(traced))
             for _ in range(3):                   # the profiling executor optimises on first calls
                 got = fast(probe)
-            expected = model.outputs(probe)
+            expected = module(probe)
     except Exception:   # any tracing / freezing problem: stay eager
         return None
-    same = all(torch.allclose(a, b, rtol=1e-4, atol=1e-5) for a, b in zip(expected, got))
+    pairs = zip(expected, got) if isinstance(expected, tuple) else [(expected, got)]
+    same = all(torch.allclose(a, b, rtol=1e-4, atol=1e-5) for a, b in pairs)
     return fast if same else None
 
 
@@ -226,7 +228,7 @@ class PoseEstimator:
                                    for n, k in zip(('x', 'y', 'z', 'rz'), scale)])
         self.optimized = None    # TorchScript for single CPU images (None: eager only)
         if optimize and self.device.type == 'cpu':
-            self.optimized = optimized_for_cpu(self.model, self.input_size)
+            self.optimized = optimized_for_cpu(_Outputs(self.model), self.input_size)
 
     @property
     def input_size(self):

@@ -9,10 +9,14 @@ in view) beside the paper's MAE, the validity classifier's false-accept rate (ne
 as valid) and false-reject rate (positives refused), saves a predicted-vs-true plot and, with
 ``--json``, prints the figures as JSON instead of the table.
 
-``--method cnn_aligned`` scores the shipped estimator's fine stage on its own: the part's
-outline fitted to each full-resolution image from the CNN's pose, as it refines the goal image
+``--method cnn_crop`` scores the CNN with its crop stage
+(:mod:`~cnn_ibvs_ros.learning.crop_stage`, ``--crop-model``: a second network on a
+full-resolution crop around the part), pose and validity, one image at a time as the estimator
+runs it.  ``--method cnn_aligned`` scores the shipped estimator's fine stage on its own: the
+part's outline fitted to each full-resolution image from the coarse pose (the crop stage's, or
+the CNN's with ``--crop-model none``), as it refines the goal image
 (:meth:`~cnn_ibvs_ros.learning.part_alignment.PartAlignedEstimator.estimate_goal`); where it
-does not fit, the CNN's pose counts.  Validity is the CNN's either way.
+does not fit, the coarse pose counts.  Validity is the coarse stage's either way.
 """
 import json
 import sys
@@ -23,6 +27,7 @@ import numpy as np
 from cnn_ibvs_ros.learning import dataset_collect
 from cnn_ibvs_ros.learning.checkpoint import (CheckpointError, add_torch_arguments, apply_torch_arguments,
                                      load_estimator)
+from cnn_ibvs_ros.learning.crop_stage import DEFAULT_CROP_MODEL_PATH, load_crop_stage
 from cnn_ibvs_ros.learning.dataset import Dataset, DatasetError
 from cnn_ibvs_ros.learning.network import resize_images
 from cnn_ibvs_ros.learning.part_alignment import PartAlignedEstimator
@@ -34,7 +39,7 @@ UNITS = {'x': 'mm', 'y': 'mm', 'z': 'mm', 'rz': 'deg'}
 DEFAULT_SEED = 1000
 DEFAULT_SAMPLES = 500
 DEFAULT_GARBAGE = 200
-METHODS = ('cnn', 'cnn_aligned')
+METHODS = ('cnn', 'cnn_crop', 'cnn_aligned')
 
 
 FLIP_DEG = 90.0   # an Rz error beyond this is an end-for-end flip of the part's heading
@@ -93,10 +98,19 @@ def render_heldout(spec, input_size=None, workers=1, progress=True):
     return images, poses, valid
 
 
+def predict_one_by_one(estimator, images, progress=True):
+    """((N, 4) poses, (N,) confidence) of N images, each through ``estimator.estimate``."""
+    from tqdm import tqdm
+    estimates = [estimator.estimate(image) for image in tqdm(
+        images, desc='estimate', unit='img', disable=not progress)]
+    return (np.array([e.pose for e in estimates]),
+            np.array([e.confidence for e in estimates]))
+
+
 def predict_aligned(estimator, images, progress=True):
     """((N, 4) poses, (N,) refined) of the fine stage's goal refinement of a sequence of N
-    full-resolution images (the CNN's pose where the part's outline does not fit: refined
-    False)."""
+    full-resolution images (the coarse ``estimator``'s pose where the part's outline does not
+    fit: refined False)."""
     from tqdm import tqdm
     aligned = PartAlignedEstimator(estimator)
     poses, refined = np.empty((len(images), 4)), np.zeros(len(images), bool)
@@ -169,9 +183,13 @@ def add_arguments(parser):
     parser.add_argument('--model', default='',
                         help='checkpoint (default: the shipped model models/default.pt)')
     parser.add_argument('--method', choices=METHODS, default='cnn',
-                        help='cnn: the network alone; cnn_aligned: its pose refined by the '
-                             "fine stage's outline fit at full resolution (part-relative "
-                             'models; default: %(default)s)')
+                        help='cnn: the network alone; cnn_crop: with its crop stage; '
+                             "cnn_aligned: the coarse pose refined by the fine stage's outline "
+                             'fit at full resolution (both: part-relative models; default: '
+                             '%(default)s)')
+    parser.add_argument('--crop-model', default='',
+                        help="crop-stage checkpoint of methods cnn_crop and cnn_aligned ('' = "
+                             "the shipped one; 'none': cnn_aligned from the CNN's pose)")
     parser.add_argument('--dataset', type=Path, default=None,
                         help='evaluate on this dataset directory instead of fresh renders')
     parser.add_argument('--samples', type=int, default=None,
@@ -203,11 +221,17 @@ def evaluate(args, progress=True):
     """Run an evaluation from parsed arguments -> result dict (see ``--json``)."""
     estimator = load_estimator(args.model, apply_torch_arguments(args))
     info = estimator.metadata
-    aligned = args.method == 'cnn_aligned'
+    aligned = args.method != 'cnn'      # (full-resolution images: the crop, the outline fit)
     if aligned and estimator.reference_frame != PART_FRAME:
-        raise ValueError(f"--method cnn_aligned needs a part-relative model (frame "
+        raise ValueError(f"--method {args.method} needs a part-relative model (frame "
                          f"'{PART_FRAME}'), not frame '{estimator.reference_frame}'")
-    size = None if aligned else estimator.input_size      # (full resolution for the fit)
+    if args.method == 'cnn_crop' and args.crop_model == 'none':
+        raise ValueError('--method cnn_crop needs a crop stage, not --crop-model none')
+    coarse = estimator
+    if aligned and args.crop_model != 'none':
+        coarse = load_crop_stage(estimator, args.crop_model or None, estimator.device,
+                                 min_confidence=estimator.min_confidence)
+    size = None if aligned else estimator.input_size
     if args.dataset is not None:
         data = Dataset(args.dataset)
         count = len(data) if args.samples is None else min(args.samples, len(data))
@@ -232,19 +256,24 @@ def evaluate(args, progress=True):
                   'negatives': spec.negatives if spec.frame == 'part' else 0.0}
     if not valid.any():
         raise ValueError('no image of the set has the part fully in view: nothing to score')
-    predicted, validity = predict_in_batches(
-        estimator, resize_images(images, estimator.input_size) if aligned else images)
+    if coarse is not estimator:
+        predicted, validity = predict_one_by_one(coarse, images, progress)
+    else:
+        predicted, validity = predict_in_batches(
+            estimator, resize_images(images, estimator.input_size) if aligned else images)
     refined = None
-    if aligned:
+    if args.method == 'cnn_aligned':
         # (views, not images[valid]: that would copy every full-resolution image once more)
         predicted[valid], refined = predict_aligned(
-            estimator, [images[i] for i in np.flatnonzero(valid)], progress)
+            coarse, [images[i] for i in np.flatnonzero(valid)], progress)
     stats = error_stats(predicted[valid], poses[valid])
     checks = validity_stats(validity, valid, estimator.min_confidence)
     if args.garbage:
-        junk = dataset_collect.synthetic_garbage(args.garbage, estimator.input_size,
+        junk_size = (images.shape[2], images.shape[1]) if aligned else estimator.input_size
+        junk = dataset_collect.synthetic_garbage(args.garbage, junk_size,
                                                  np.random.default_rng(args.seed))
-        junk_validity = predict_in_batches(estimator, junk)[1]
+        junk_validity = (predict_one_by_one(coarse, junk, False)[1] if coarse is not estimator
+                         else predict_in_batches(estimator, junk)[1])
         checks['garbage_false_accept'] = float(np.mean(junk_validity >= estimator.min_confidence))
         checks['garbage_frames'] = int(args.garbage)
     model_path = Path(info['path'])
@@ -257,10 +286,12 @@ def evaluate(args, progress=True):
                          f'{int(valid.sum())} images with the part in view')
         plot = str(plot)
     result = {'model': str(model_path), 'preset': info['preset'], 'method': args.method,
+              'crop_model': (str(args.crop_model or DEFAULT_CROP_MODEL_PATH)
+                             if coarse is not estimator else None),
               'input_size': list(estimator.input_size), 'frame': estimator.reference_frame,
               'source': source, 'stats': stats, 'validity': checks,
               'units': UNITS, 'paper_mae': PAPER_MAE, 'plot': plot}
-    if aligned:     # the images the outline fitted on, and the figures over those alone
+    if refined is not None:     # the images the outline fitted on, and the figures there
         result['refined'] = {'images': int(refined.sum()), 'of': int(valid.sum()),
                              'stats': (error_stats(predicted[valid][refined],
                                                    poses[valid][refined])

@@ -68,6 +68,9 @@ PRESETS = {
         'batch_norm': True,
     },
 }
+# The crop stage's network (:mod:`cnn_ibvs_ros.learning.crop_stage`): the default's layers on
+# a 96x96 crop of the full-resolution image around the part.
+PRESETS['crop'] = dict(copy.deepcopy(PRESETS['default']), input_size=[96, 96])
 
 
 class PoseNet(nn.Module):

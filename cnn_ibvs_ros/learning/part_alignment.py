@@ -24,11 +24,14 @@ new light or colour changes little; :mod:`~cnn_ibvs_ros.learning.edge_registrati
 - Tracking (locked): from the last two warps' motion continued, at full resolution only and
   in a few passes (a third of the acquisition's cost), and no longer bound to the CNN, which
   may go wild in a new light while the part's edges are still followed; the lock holds while
-  its inlier fraction stays within ``TRACK_INLIER_DROP`` of the acquisition's.
+  its inlier fraction stays within ``TRACK_INLIER_DROP`` of the acquisition's.  With a coarse
+  stage that can check a known pose (``estimate_near``: the crop stage of
+  :mod:`~cnn_ibvs_ros.learning.crop_stage`), a tracked frame is checked by it alone, at the
+  tracked pose, and the first network does not run.
 
 An alignment counts only when at least ``min_inliers`` of the goal's points lie on an edge
-(within 1 px); otherwise the CNN's estimate goes out unchanged.  The CNN's validity decides
-validity either way: an invalid frame goes out invalid and ends the lock.
+(within 1 px); otherwise the CNN's estimate goes out unchanged.  The coarse stage's validity
+decides validity either way: an invalid frame goes out invalid and ends the lock.
 """
 import math
 import time
@@ -235,23 +238,30 @@ class PartAlignedEstimator:
     def estimate(self, image):
         """The CNN's estimate, refined by alignment when one counts (``last_stats`` says)."""
         t0 = time.perf_counter()
-        estimate = self.cnn.estimate(image)
         stats = self.last_stats = {'aligned': False, 'inliers': 0.0}
+        tracked = (self._track is not None and self._goal is not None
+                   and self._camera(image.shape) == self._goal[3])
+        near = getattr(self.cnn, 'estimate_near', None)
+        best = self._track_frame(image) if tracked and near is not None else None
+        if best is not None:
+            # A coarse stage that checks a known pose (the crop stage) looks only there.
+            goal_pose, _, _, k = self._goal
+            pose = compose_motion(goal_pose, motion_from_warp(best[0], goal_pose[2], k['fx']))
+            check = near(image, pose)
+            stats.update(inliers=best[1], rms_px=best[2], seconds=time.perf_counter() - t0)
+            if not check.valid:
+                self._track = None
+                return check
+            self._track = (self._track[1], best[0])
+            stats['aligned'] = True
+            return Estimate(pose, True, check.confidence, PART_FRAME, ALIGNED_SIGMA ** 2)
+        estimate = self.cnn.estimate(image)
         if not estimate.valid or self._goal is None or self._camera(image.shape) != self._goal[3]:
             self._track = None     # (another size than the goal's: no alignment)
             return estimate
         goal_pose, points, normals, k = self._goal
-        best = None
-        if self._track is not None:
-            # Tracking: from the last two warps' motion continued, and (the part's own edges
-            # followed frame to frame) not bound to the CNN, which may go wild in a new light.
-            warp = self._predicted_warp()
-            pyramid = self._search_region(image, [points @ warp[:, :2].T + warp[:, 2]], k,
-                                          TRACK_LEVELS)
-            best = self._best([(warp, pyramid, TRACK_SETTLE)], None)
-            if best is not None and best[1] < max(self.min_inliers,
-                                                  self._acquired_inliers - TRACK_INLIER_DROP):
-                best = None     # (fewer inliers than when acquired: a wrong branch, acquire)
+        if tracked and near is None:
+            best = self._track_frame(image)
         if best is None:
             best = self._acquire(image, estimate.pose)
             self._acquired_inliers = best[1] if best is not None else 0.0
@@ -266,6 +276,21 @@ class PartAlignedEstimator:
         motion = motion_from_warp(best[0], goal_pose[2], k['fx'])
         return Estimate(compose_motion(goal_pose, motion), True, estimate.confidence,
                         PART_FRAME, ALIGNED_SIGMA ** 2)
+
+    def _track_frame(self, image):
+        """Tracking: the registration from the last two warps' motion continued, not bound
+        to the CNN (which may go wild in a new light while the part's own edges are followed
+        frame to frame); None where it has fewer inliers than its acquisition allows (a wrong
+        branch: acquire again)."""
+        _, points, _, k = self._goal
+        warp = self._predicted_warp()
+        pyramid = self._search_region(image, [points @ warp[:, :2].T + warp[:, 2]], k,
+                                      TRACK_LEVELS)
+        best = self._best([(warp, pyramid, TRACK_SETTLE)], None)
+        if best is not None and best[1] < max(self.min_inliers,
+                                              self._acquired_inliers - TRACK_INLIER_DROP):
+            return None
+        return best
 
     def _acquire(self, image, cnn_pose):
         """Acquiring (or the track lost): the alignment with the most inliers that agrees

@@ -182,7 +182,7 @@ def validation_loss(model, predicted, validity, poses, valid):
     return pose_loss + VALIDITY_WEIGHT * bce
 
 
-class _Distributed:
+class Distributed:
     """The torchrun environment (WORLD_SIZE, RANK, LOCAL_RANK); one process when absent."""
 
     def __init__(self, device):
@@ -286,7 +286,7 @@ def train(dataset_dir, out, preset='default', samples=None, val=None, seed=0, de
     val_count = max(1, round(VAL_FRACTION * count)) if val is None else int(val)
     if not 1 <= val_count < count:
         raise ValueError(f'--val must be in 1..{count - 1}, got {val_count}')
-    dist = _Distributed(resolve_device(device))
+    dist = Distributed(resolve_device(device))
     device = dist.device
     torch.manual_seed(seed)
     generator = torch.Generator().manual_seed(seed)
@@ -429,7 +429,7 @@ def add_arguments(parser):
                              'label frame, pose ranges and camera)')
     parser.add_argument('--out', type=Path, default=None,
                         help='checkpoint to write (default: runs/<preset>/model.pt)')
-    parser.add_argument('--preset', choices=sorted(PRESETS), default='default',
+    parser.add_argument('--preset', choices=sorted(RECIPES), default='default',
                         help='network and recipe preset (default: %(default)s)')
     parser.add_argument('--samples', type=int, help='use the first N samples (default: all)')
     parser.add_argument('--val', type=int, help='held-out samples (default: 5%% of --samples)')

@@ -34,6 +34,7 @@ from std_srvs.srv import Trigger
 from cnn_ibvs_ros.nodes.node_main import run_node
 from cnn_ibvs_ros.learning.checkpoint import CheckpointError, load_estimator
 from cnn_ibvs_ros.learning.classical import ClassicalEstimator
+from cnn_ibvs_ros.learning.crop_stage import load_crop_stage
 from cnn_ibvs_ros.learning.part_alignment import PartAlignedEstimator
 from cnn_ibvs_ros.learning.part_gate import PartGatedEstimator
 from cnn_ibvs_ros.core.estimate import CAMERA_FRAME, PART_FRAME
@@ -49,6 +50,7 @@ from cnn_ibvs_ros.nodes.msg_conversions import (estimate_to_pose_cov_stamped, fr
 DEVICE_PATTERN = re.compile(r'auto|cpu|cuda(:\d+)?')
 DEVICE_CHOICES = 'auto, cpu, cuda, cuda:N'
 METHODS = ('cnn', 'cnn_aligned', 'orb')
+CROP_STAGE_OFF = 'none'     # crop_model_path: no crop stage
 GOAL_WAIT_S = 30.0
 DIAGNOSTICS_PERIOD = 1.0    # s of wall time, as diagnostic_updater          # how long ~/capture_goal waits for the goal's estimate
 WARN_THROTTLE_S = 5.0
@@ -128,9 +130,20 @@ class PoseEstimatorNode(Node):
                 self.get_logger().warn(
                     f"orb_part_check: the model's frame is '{cnn.reference_frame}', it has no "
                     'part-in-view output: method orb runs unchecked')
-        self._estimators = {'cnn': cnn, 'orb': orb}
+        coarse = cnn
+        crop_path = self.get_parameter('crop_model_path').value
+        if cnn.reference_frame == PART_FRAME and crop_path != CROP_STAGE_OFF:
+            try:  # CheckpointError propagates, as the model's
+                coarse = self._worker.submit(load_crop_stage, cnn, crop_path or None, device,
+                                             min_confidence=min_confidence).result()
+            except BaseException:
+                self._worker.shutdown()
+                raise
+            self.get_logger().info('crop stage loaded: the CNN looks again at a '
+                                   'full-resolution crop around the part')
+        self._estimators = {'cnn': coarse, 'orb': orb}
         if cnn.reference_frame == PART_FRAME:   # the fine stage needs the part's geometry
-            self._estimators['cnn_aligned'] = PartAlignedEstimator(cnn)
+            self._estimators['cnn_aligned'] = PartAlignedEstimator(coarse)
         if method not in self._estimators:
             self._worker.shutdown()
             raise ValueError(f"parameter method='{method}' needs a part-relative model; "
@@ -170,6 +183,11 @@ class PoseEstimatorNode(Node):
         string, integer = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_INTEGER
         self.declare_parameter('model_path', '', desc(
             "checkpoint (.pt) to load; '' = the shipped model", string, read_only=True))
+        self.declare_parameter('crop_model_path', '', desc(
+            'checkpoint of the crop stage, a second CNN on a full-resolution crop around the '
+            "part that refines the CNN's pose and decides validity (methods cnn and "
+            f"cnn_aligned, part-relative models); '' = the shipped one, '{CROP_STAGE_OFF}' = "
+            'no crop stage', string, read_only=True))
         self.declare_parameter('device', 'auto', desc(
             'torch device for inference', string, True, 'one of: ' + DEVICE_CHOICES))
         self.declare_parameter('torch_threads', 1, desc(

@@ -12,6 +12,7 @@ import sys
 COMMANDS = {
     'collect': ('cnn_ibvs_ros.learning.dataset_collect', 'render a labelled image dataset from the simulator'),
     'train': ('cnn_ibvs_ros.learning.training', 'train the pose CNN on a dataset'),
+    'train-crop': ('cnn_ibvs_ros.learning.crop_training', 'train the crop stage (a second CNN on a full-resolution crop around the part)'),
     'evaluate': ('cnn_ibvs_ros.learning.evaluation', 'per-DOF error of a checkpoint on fresh or stored images'),
     'demo': ('cnn_ibvs_ros.tools.demo', 'closed-loop demo: simulator, estimator and controller over DDS'),
     'record': ('cnn_ibvs_ros.tools.bag_record', 'record topics to a rosbag2 (MCAP) bag without rosbag2'),

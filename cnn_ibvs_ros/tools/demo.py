@@ -286,6 +286,9 @@ def add_arguments(parser):
                         help='random starts per scenario and method (default 5)')
     parser.add_argument('--seed', type=int, default=0, help='seed of the goals and starts (default 0)')
     parser.add_argument('--model', default='', help="checkpoint for the estimator ('' = shipped model)")
+    parser.add_argument('--crop-model', default='',
+                        help="checkpoint of the estimator's crop stage ('' = the shipped one, "
+                             "'none' = no crop stage)")
     parser.add_argument('--timeout', type=float, default=20.0,
                         help='seconds (wall) a trial may take to converge (default 20)')
     parser.add_argument('--out', type=Path, default=None,
@@ -329,6 +332,7 @@ def _run(args):
             for trial in draw_scenario_trials(scenario, args.trials, args.seed, part, ranges)
             for method in args.methods]
     params = {'pose_estimator': {'use_sim_time': True, 'model_path': args.model,
+                                 'crop_model_path': args.crop_model,
                                  'method': args.methods[0]},     # (each trial sets its own)
               'servo_controller': {'use_sim_time': True}}
     for node, param, value in args.set:
