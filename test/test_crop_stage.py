@@ -1,6 +1,9 @@
 """The crop stage: a second network on a full-resolution crop around the part
 (learning.crop_stage, learning.crop_training)."""
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -198,10 +201,17 @@ def test_the_shipped_crop_stage_loads_and_sees_the_nominal_part():
     np.testing.assert_allclose(eager.estimate(image).pose, estimate.pose, atol=1e-5)
 
 
-def test_train_crop_writes_a_crop_stage_checkpoint(tmp_path, capsys):
-    data = tmp_path / 'data'
+@pytest.fixture(scope='module')
+def crop_data(tmp_path_factory):
+    """A small part dataset at the camera's full resolution."""
+    data = tmp_path_factory.mktemp('crop') / 'data'
     assert cli.main(['collect', '--out', str(data), '--samples', '40', '--seed', '2',
                      '--workers', '1']) == 0
+    return data
+
+
+def test_train_crop_writes_a_crop_stage_checkpoint(crop_data, tmp_path, capsys):
+    data = crop_data
     model = tmp_path / 'crop' / 'model.pt'
     assert cli.main(['train-crop', '--dataset', str(data), '--out', str(model), '--epochs', '2',
                      '--batch-size', '8', '--threads', '1', '--device', 'cpu']) == 0
@@ -221,3 +231,19 @@ def test_the_crop_preset_is_not_a_first_stage_preset(capsys):
         cli.main(['train', '--dataset', 'x', '--preset', 'crop'])
     assert "invalid choice: 'crop'" in capsys.readouterr().err
     assert build_network('crop', head='part').input_size == (96, 96)
+
+
+def test_train_crop_under_torchrun_with_two_cpu_processes(crop_data, tmp_path):
+    model = tmp_path / 'ddp' / 'model.pt'
+    cmd = [sys.executable, '-m', 'torch.distributed.run', '--nproc_per_node', '2',
+           '--master_port', str(30500 + os.getpid() % 1000), '-m', 'cnn_ibvs_ros.tools.cli',
+           'train-crop', '--dataset', str(crop_data), '--out', str(model), '--epochs', '2',
+           '--batch-size', '8', '--threads', '1', '--device', 'cpu', '--no-plot']
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=300,
+                            env=dict(os.environ, OMP_NUM_THREADS='1'))
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    assert result.stdout.count('best epoch') == 1              # rank 0 reports, once
+    from cnn_ibvs_ros.learning.checkpoint import load_checkpoint
+    _, info = load_checkpoint(model)
+    assert info['metadata']['training']['processes'] == 2
+    assert info['metadata']['stage'] == 'crop'

@@ -17,7 +17,6 @@ under ``torchrun --nproc_per_node N``, as ``cnn_ibvs train``.
 """
 import math
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -36,8 +35,8 @@ from cnn_ibvs_ros.learning.evaluation import UNITS, error_stats, format_mae, val
 from cnn_ibvs_ros.learning.network import VALIDITY_OUTPUT, build_network, preprocess
 from cnn_ibvs_ros.learning.normalization import PoseNormalizer
 from cnn_ibvs_ros.learning.training import (
-    GARBAGE_FRACTION, VAL_FRACTION, VALIDITY_WEIGHT, Distributed, augment, make_optimizer,
-    open_datasets, plot_history, split_indices, write_history)
+    GARBAGE_FRACTION, VAL_FRACTION, VALIDITY_WEIGHT, Distributed, TrainingLog, augment,
+    make_optimizer, open_datasets, split_indices)
 
 CROPS_PER_IMAGE = 2
 RECIPE = {'optimizer': 'adamw', 'lr': 3e-3, 'weight_decay': 1e-4, 'batch_size': 64,
@@ -170,11 +169,7 @@ def train_crop_stage(dataset_dirs, out, seed=0, device='auto', progress=True, pl
     steps = math.ceil(len(dist.share(train_idx)) / batch_size)
     optimizer, scheduler = make_optimizer(network.parameters(), recipe, steps)
     generator = torch.Generator().manual_seed(seed)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    history_path = out.with_name(out.stem + '.history.csv')
-    plot_path = out.with_name(out.stem + '.loss.png')
-    history, best, start = [], None, time.monotonic()
+    log = TrainingLog(out)
     bar = tqdm(range(1, recipe['epochs'] + 1), desc='train crop', unit='epoch',
                disable=not progress)
     for epoch in bar:
@@ -198,31 +193,18 @@ def train_crop_stage(dataset_dirs, out, seed=0, device='auto', progress=True, pl
             val_loss, stats, checks = _validate(network, crops[val_idx], labels[val_idx],
                                                 valid[val_idx], windows[val_idx],
                                                 poses[val_idx], intrinsics, dist.device)
-            history.append({'epoch': epoch, 'train_loss': train_loss, 'val_loss': val_loss,
-                            **{f'val_mae_{n}': stats[n]['mae'] for n in DOF_NAMES},
-                            **{f'val_{k}': v for k, v in checks.items()},
-                            'lr': optimizer.param_groups[0]['lr'],
-                            'seconds': round(time.monotonic() - start, 2)})
-            if best is None or val_loss < best['val_loss']:
-                best = {'epoch': epoch, 'val_loss': val_loss, 'val_stats': stats,
-                        'validity': checks}
-                save_checkpoint(out, network, PoseNormalizer(LABEL_RANGES), _metadata(
-                    datasets, seed, recipe, dist, best, train_loss, len(train_idx)))
-            write_history(history_path, history)
-            bar.set_postfix_str(f'loss {train_loss:.2e} val {val_loss:.2e} | {format_mae(stats)}')
+            bar.set_postfix_str(log.record(
+                epoch, train_loss, val_loss, stats, checks, optimizer.param_groups[0]['lr'],
+                lambda best: save_checkpoint(log.out, network, PoseNormalizer(LABEL_RANGES),
+                                             _metadata(datasets, seed, recipe, dist, best,
+                                                       train_loss, len(train_idx)))))
         dist.barrier()
     bar.close()
     dist.close()
     if not dist.main:
         return None
-    if plot:
-        plot_history(plot_path, history)
-    return {'checkpoint': str(out), 'history': str(history_path),
-            'plot': str(plot_path) if plot else None, 'best_epoch': best['epoch'],
-            'val_loss': best['val_loss'], 'val_stats': best['val_stats'],
-            'validity': best['validity'], 'seconds': round(time.monotonic() - start, 1),
-            'train_crops': len(train_idx), 'val_crops': len(val_idx),
-            'epochs': recipe['epochs'], 'processes': dist.world}
+    return dict(log.summary(plot, recipe['epochs'], dist.world), train_crops=len(train_idx),
+                val_crops=len(val_idx))
 
 
 def _metadata(datasets, seed, recipe, dist, best, train_loss, train_crops):

@@ -54,7 +54,7 @@ from cnn_ibvs_ros.learning.geometric_augment import (half_turn_images, half_turn
                                                       zoom_factors, zoom_poses, zoomed_images)
 from cnn_ibvs_ros.learning.evaluation import (UNITS, error_stats, format_mae, predict_in_batches,
                                      validity_stats)
-from cnn_ibvs_ros.learning.network import (PRESETS, VALIDITY_OUTPUT, TwoStreamNet, build_network,
+from cnn_ibvs_ros.learning.network import (VALIDITY_OUTPUT, TwoStreamNet, build_network,
                                   preprocess, resize_images)
 from cnn_ibvs_ros.learning.normalization import PoseNormalizer
 from cnn_ibvs_ros.core.pose import DOF_NAMES
@@ -223,6 +223,45 @@ class Distributed:
             dist.destroy_process_group()
 
 
+class TrainingLog:
+    """The per-epoch history of a training run to ``out`` and its best epoch: writes
+    ``<out stem>.history.csv`` every epoch and the loss plot at the end."""
+
+    def __init__(self, out):
+        self.out = Path(out)
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        self.history_path = self.out.with_name(self.out.stem + '.history.csv')
+        self.plot_path = self.out.with_name(self.out.stem + '.loss.png')
+        self.history, self.best, self.start = [], None, time.monotonic()
+
+    def record(self, epoch, train_loss, val_loss, stats, checks, lr, save):
+        """Log an epoch; ``save(best)`` writes the checkpoint when its validation loss is the
+        lowest so far.  Returns the progress bar's summary."""
+        self.history.append({'epoch': epoch, 'train_loss': train_loss, 'val_loss': val_loss,
+                             **{f'val_mae_{n}': stats[n]['mae'] for n in DOF_NAMES},
+                             **{f'val_{k}': v for k, v in checks.items()},
+                             'lr': lr, 'seconds': round(time.monotonic() - self.start, 2)})
+        if self.best is None or val_loss < self.best['val_loss']:
+            self.best = {'epoch': epoch, 'val_loss': val_loss, 'val_stats': stats,
+                         'validity': checks}
+            save(self.best)
+        write_history(self.history_path, self.history)
+        return f'loss {train_loss:.2e} val {val_loss:.2e} | {format_mae(stats)}'
+
+    def summary(self, plot, epochs, processes):
+        """The run's summary dict (plotting the losses first when ``plot``)."""
+        if plot:
+            plot_history(self.plot_path, self.history)
+        best = self.best
+        return {'checkpoint': str(self.out), 'history': str(self.history_path),
+                'plot': str(self.plot_path) if plot else None, 'best_epoch': best['epoch'],
+                'val_loss': best['val_loss'], 'val_stats': best['val_stats'],
+                'validity': best['validity'], 'first_train_loss': self.history[0]['train_loss'],
+                'last_train_loss': self.history[-1]['train_loss'],
+                'seconds': round(time.monotonic() - self.start, 1), 'epochs': epochs,
+                'processes': processes}
+
+
 def write_history(path, history):
     """Write the per-epoch history as CSV."""
     with open(path, 'w', newline='') as f:
@@ -323,12 +362,7 @@ def train(dataset_dir, out, preset='default', samples=None, val=None, seed=0, de
     augment_generator = generator if recipe['augment'] else None
     val_valid = valid[val_idx]
 
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    history_path = out.with_name(out.stem + '.history.csv')
-    plot_path = out.with_name(out.stem + '.loss.png')
-    history, best = [], None
-    start = time.monotonic()
+    log = TrainingLog(out)
     bar = tqdm(range(1, recipe['epochs'] + 1), desc=f'train {preset}', unit='epoch',
                disable=not progress)
     for epoch in bar:
@@ -355,33 +389,18 @@ def train(dataset_dir, out, preset='default', samples=None, val=None, seed=0, de
             val_loss = validation_loss(model, predicted, validity, poses[val_idx], val_valid)
             stats = error_stats(predicted[val_valid], poses[val_idx][val_valid])
             checks = validity_stats(validity, val_valid) if head == 'part' else {}
-            history.append({'epoch': epoch, 'train_loss': train_loss, 'val_loss': val_loss,
-                            **{f'val_mae_{n}': stats[n]['mae'] for n in DOF_NAMES},
-                            **{f'val_{k}': v for k, v in checks.items()},
-                            'lr': optimizer.param_groups[0]['lr'],
-                            'seconds': round(time.monotonic() - start, 2)})
-            if best is None or val_loss < best['val_loss']:
-                best = {'epoch': epoch, 'val_loss': val_loss, 'val_stats': stats,
-                        'validity': checks}
-                save_checkpoint(out, network, normalizer, _checkpoint_metadata(
+            bar.set_postfix_str(log.record(
+                epoch, train_loss, val_loss, stats, checks, optimizer.param_groups[0]['lr'],
+                lambda best: save_checkpoint(log.out, network, normalizer, _checkpoint_metadata(
                     datasets, count, val_count, seed, dict(recipe, init=init and str(init)),
-                    device, best, train_loss, dist.world))
-            write_history(history_path, history)
-            bar.set_postfix_str(f'loss {train_loss:.2e} val {val_loss:.2e} | {format_mae(stats)}')
+                    device, best, train_loss, dist.world))))
         dist.barrier()
     bar.close()
     dist.close()
     if not dist.main:
         return None
-    if plot:
-        plot_history(plot_path, history)
-    return {'checkpoint': str(out), 'history': str(history_path),
-            'plot': str(plot_path) if plot else None, 'best_epoch': best['epoch'],
-            'val_loss': best['val_loss'], 'val_stats': best['val_stats'],
-            'validity': best['validity'], 'first_train_loss': history[0]['train_loss'],
-            'last_train_loss': history[-1]['train_loss'],
-            'seconds': round(time.monotonic() - start, 1), 'train_samples': len(train_idx),
-            'val_samples': val_count, 'epochs': recipe['epochs'], 'processes': dist.world}
+    return dict(log.summary(plot, recipe['epochs'], dist.world), train_samples=len(train_idx),
+                val_samples=val_count)
 
 
 def _load_initial_weights(network, normalizer, path, preset):
