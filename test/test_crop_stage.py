@@ -112,6 +112,10 @@ class StubCNN:
     def estimate(self, image):
         return Estimate(self.pose, self.confidence >= 0.5, self.confidence, PART_FRAME)
 
+    @staticmethod
+    def outside_trained_range(pose):
+        return ['z'] if pose[2] > 0.5 else []
+
 
 class FixedCropNet(torch.nn.Module):
     """A 'crop network' that says the part is where the crop is, with a given validity, and
@@ -147,6 +151,11 @@ def test_the_crop_stage_refines_the_pose_and_decides_validity():
     estimate = doubting.estimate(image)
     assert not estimate.valid and 'crop confidence 0.12' in estimate.reason
     assert np.all(np.isinf(estimate.covariance_diagonal()))
+    # A sure crop network whose pose leaves the trained range: invalid, as the first network's.
+    far = CropStageEstimator(StubCNN(first, 0.9), FixedCropNet([0, 0, math.log(1.8), 0], 4.0),
+                             K, passes=1, optimize=False)
+    estimate = far.estimate(image)
+    assert not estimate.valid and estimate.reason == 'pose outside the trained range in z'
 
 
 def test_a_smaller_image_is_cropped_as_the_same_camera_resized():
@@ -196,6 +205,8 @@ def test_the_shipped_crop_stage_loads_and_sees_the_nominal_part():
     assert estimate.valid
     assert np.all(np.abs(estimate.pose[:3] - truth[:3]) < [0.005, 0.005, 0.015])
     assert not estimator.estimate(np.zeros_like(image)).valid
+    # Its variances from its validation MAE (sigma = 1.25 MAE), below the first network's.
+    assert np.all(estimator.variances < estimator.cnn.variances)
     eager = load_crop_stage(estimator.cnn, None, device='cpu', optimize=False)
     assert estimator._forward is not estimator.crop_net and eager._forward is eager.crop_net
     np.testing.assert_allclose(eager.estimate(image).pose, estimate.pose, atol=1e-5)

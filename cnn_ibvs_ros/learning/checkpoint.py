@@ -205,6 +205,16 @@ def optimized_for_cpu(module, input_size):
     return fast if same else None
 
 
+def expected_variances(metadata):
+    """(4,) variances (m^2, rad^2) of a valid estimate from a checkpoint's validation MAE
+    (``metadata['metrics']['val_mae']``, mm / deg; 1 where absent): sigma ~ 1.25 MAE, as for a
+    normal error."""
+    mae = metadata.get('metrics', {}).get('val_mae', {})
+    scale = (1e-3, 1e-3, 1e-3, math.pi / 180.0)
+    return np.array([(1.25 * float(mae.get(n, 1.0)) * k) ** 2
+                     for n, k in zip(('x', 'y', 'z', 'rz'), scale)])
+
+
 class PoseEstimator:
     """Single-image pose inference with a loaded checkpoint (the pose estimator's core).
 
@@ -221,11 +231,7 @@ class PoseEstimator:
         meta = metadata.get('metadata', {})
         self.reference_frame = meta.get('frame', BASE_FRAME)
         self.pose_ranges = meta.get('pose_ranges') or model.normalizer.to_dict()['ranges']
-        mae = meta.get('metrics', {}).get('val_mae', {})
-        # Expected error of a valid estimate: sigma ~ 1.25 MAE for a normal error (mm, deg).
-        scale = (1e-3, 1e-3, 1e-3, math.pi / 180.0)
-        self.variances = np.array([(1.25 * float(mae.get(n, 1.0)) * k) ** 2
-                                   for n, k in zip(('x', 'y', 'z', 'rz'), scale)])
+        self.variances = expected_variances(meta)
         self.optimized = None    # TorchScript for single CPU images (None: eager only)
         if optimize and self.device.type == 'cpu':
             self.optimized = optimized_for_cpu(_Outputs(self.model), self.input_size)

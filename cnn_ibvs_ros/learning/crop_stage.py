@@ -30,8 +30,9 @@ import torch
 
 from cnn_ibvs_ros.core.estimate import PART_FRAME, Estimate
 from cnn_ibvs_ros.core.pose import wrap_angle
-from cnn_ibvs_ros.learning.checkpoint import (CheckpointError, load_checkpoint,
-                                              optimized_for_cpu, resolve_device)
+from cnn_ibvs_ros.learning.checkpoint import (CheckpointError, expected_variances,
+                                              load_checkpoint, optimized_for_cpu,
+                                              resolve_device)
 from cnn_ibvs_ros.learning.classical import scale_intrinsics
 from cnn_ibvs_ros.learning.network import PRESETS, preprocess
 
@@ -129,7 +130,8 @@ class CropStageEstimator:
     passes: crops per frame, each centred on the last one's estimate.
     min_cnn_confidence: least first-stage confidence for a second look.
     min_confidence: least crop-network validity of a valid estimate.
-    variances: published variances (m^2, m^2, m^2, rad^2) of a valid estimate.
+    variances: published variances (m^2, m^2, m^2, rad^2) of a valid estimate (loaded: from
+        the crop checkpoint's validation MAE, as the first network's).
     optimize: on the CPU, run the crop network as an inference-optimised TorchScript
         (:func:`~cnn_ibvs_ros.learning.checkpoint.optimized_for_cpu`).
     """
@@ -195,9 +197,12 @@ class CropStageEstimator:
         if (image.shape[1], image.shape[0]) != (k['width'], k['height']):
             k = scale_intrinsics(k, image.shape[1], image.shape[0])   # the camera, resized
         pose, confidence = self.refine(image, pose, k, passes)
-        reason = '' if confidence >= self.min_confidence else (
-            f'part not (fully) in view: crop confidence {confidence:.2f} < '
-            f'{self.min_confidence:.2f}')
+        reason, outside = '', self.cnn.outside_trained_range(pose)
+        if confidence < self.min_confidence:
+            reason = (f'part not (fully) in view: crop confidence {confidence:.2f} < '
+                      f'{self.min_confidence:.2f}')
+        elif outside:
+            reason = f'pose outside the trained range in {", ".join(outside)}'
         return Estimate(pose, not reason, confidence, PART_FRAME, self.variances, reason)
 
     estimate_goal = estimate
@@ -213,4 +218,5 @@ def load_crop_stage(cnn, path=None, device='auto', **options):
     if meta.get('stage') != 'crop':
         raise CheckpointError(f'{path}: not a crop-stage checkpoint (train one with '
                               f'`cnn_ibvs train-crop`)')
+    options.setdefault('variances', expected_variances(meta))
     return CropStageEstimator(cnn, model.stream.eval(), meta['intrinsics'], **options)

@@ -91,13 +91,15 @@ def latency_figures(arrivals):
 
 
 def measure(duration=60.0, model='', warmup=5.0, log=print, thread_priority=DEFAULT_PRIORITY,
-            method='cnn'):
+            method='cnn', crop_model=''):
     """Run the loop for ``duration`` s after ``warmup`` s; return the figures.
 
     ``thread_priority``: the estimator's and the controller's (0 = normal scheduling);
-    ``method``: the estimator's (cnn or cnn_aligned: both part-relative with the shipped model).
+    ``method``: the estimator's (cnn or cnn_aligned: both part-relative with the shipped model);
+    ``crop_model``: its ``crop_model_path`` ('' = the shipped crop stage, 'none' = none).
     """
     params = {'pose_estimator': {'use_sim_time': True, 'model_path': model, 'method': method,
+                                 'crop_model_path': crop_model,
                                  'thread_priority': thread_priority},
               'servo_controller': dict(controller_parameters(model), use_sim_time=True,
                                        thread_priority=thread_priority)}
@@ -122,6 +124,7 @@ def measure(duration=60.0, model='', warmup=5.0, log=print, thread_priority=DEFA
     figures['duration_s'] = duration
     figures['thread_priority'] = thread_priority
     figures['method'] = method
+    figures['crop_model'] = crop_model
     figures['stages_ms_p50_p99'] = probe.stages
     return figures
 
@@ -183,6 +186,8 @@ def add_arguments(parser):
     parser.add_argument('--json', action='store_true', help='print the figures as JSON')
     parser.add_argument('--method', choices=('cnn', 'cnn_aligned'), default='cnn',
                         help="the estimator's method (default cnn)")
+    parser.add_argument('--crop-model', default='',
+                        help="the estimator's crop stage ('' = the shipped one, 'none' = none)")
     parser.add_argument('--thread-priority', type=int, default=DEFAULT_PRIORITY,
                         choices=range(MAX_PRIORITY + 1), metavar=f'0..{MAX_PRIORITY}',
                         help="the estimator's and the controller's thread_priority (SCHED_FIFO; "
@@ -216,12 +221,13 @@ def run(args):
     if args.camera_sizes:
         return _run_camera_sizes(args)
     figures = measure(args.duration, args.model, log=(lambda *a: None) if args.json else print,
-                      thread_priority=args.thread_priority, method=args.method)
+                      thread_priority=args.thread_priority, method=args.method,
+                      crop_model=args.crop_model)
     if args.json:
         print(json.dumps(figures, indent=2))
         return 0
     print(f"over {figures['duration_s']:g} s at the camera rate (method {figures['method']}, "
-          f"thread_priority {figures['thread_priority']}): {figures['frames_published']} frames "
+          f"crop stage {figures['crop_model'] or 'shipped'}, thread_priority {figures['thread_priority']}): {figures['frames_published']} frames "
           f"published, {figures['frames_dropped']} without an estimate, "
           f"{figures['commands_missing']} without a command")
     for name in ('image_to_estimate', 'image_to_command'):
