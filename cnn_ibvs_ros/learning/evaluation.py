@@ -99,12 +99,13 @@ def render_heldout(spec, input_size=None, workers=1, progress=True):
 
 
 def predict_one_by_one(estimator, images, progress=True):
-    """((N, 4) poses, (N,) confidence) of N images, each through ``estimator.estimate``."""
+    """((N, 4) poses, (N,) confidence) of N images, each through ``estimator.estimate``; the
+    confidence of an invalid estimate (whatever made it so) counts as 0."""
     from tqdm import tqdm
     estimates = [estimator.estimate(image) for image in tqdm(
         images, desc='estimate', unit='img', disable=not progress)]
     return (np.array([e.pose for e in estimates]),
-            np.array([e.confidence for e in estimates]))
+            np.array([e.confidence if e.valid else 0.0 for e in estimates]))
 
 
 def predict_aligned(estimator, images, progress=True):
