@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -69,8 +70,9 @@ def test_a_crop_is_centred_on_its_window_and_sized_by_its_depth():
 
 
 def test_a_half_turned_crop_is_the_crop_of_the_half_turned_image():
-    rng = np.random.default_rng(2)
-    image = rng.integers(0, 256, (K['height'], K['width'], 3), dtype=np.uint8)
+    rng = np.random.default_rng(2)     # a smooth image: OpenCV builds (4.6 on Jazzy, 4.10+)
+    coarse = rng.integers(0, 256, (K['height'] // 24, K['width'] // 24, 3), dtype=np.uint8)
+    image = cv2.resize(coarse, (K['width'], K['height']), interpolation=cv2.INTER_CUBIC)
     pose = poses(1, seed=3)[0]
     uv, depth = part_centre_pixel(pose, K)
     turned_pose = pose.copy()
@@ -79,8 +81,10 @@ def test_a_half_turned_crop_is_the_crop_of_the_half_turned_image():
     np.testing.assert_allclose(turned_uv, [K['width'] - 1, K['height'] - 1] - uv, atol=1e-9)
     crop = take_crop(image, uv, depth, K)
     turned_crop, turned_label = half_turn_crops(crop[None], crop_labels(pose, uv, depth, K)[None])
-    np.testing.assert_array_equal(turned_crop[0],
-                                  take_crop(image[::-1, ::-1], turned_uv, depth, K))
+    # (equal but for warpAffine's fixed-point rounding of the sample positions, 1/32 px)
+    np.testing.assert_allclose(turned_crop[0].astype(int),
+                               take_crop(image[::-1, ::-1], turned_uv, depth, K).astype(int),
+                               atol=2)
     np.testing.assert_allclose(turned_label[0], crop_labels(turned_pose, turned_uv, depth, K),
                                atol=1e-9)
 
