@@ -9,7 +9,7 @@ from cnn_ibvs_ros.learning.classical import default_intrinsics
 from cnn_ibvs_ros.learning import part_alignment
 from cnn_ibvs_ros.learning.geometric_augment import project_part_corners
 from cnn_ibvs_ros.learning.part_alignment import (ALIGNED_SIGMA, PartAlignedEstimator, compose_motion,
-                                                  motion_from_warp, relative_motion,
+                                                  motion_from_warp, part_turned, relative_motion,
                                                   warp_from_motion)
 
 GOAL = np.array([0.004, -0.006, 0.30, 0.3])      # camera in the part frame (m, rad)
@@ -109,8 +109,8 @@ def test_the_goal_is_refined_by_the_part_outline(renders):
     cnn.poses = [(goal_true + [-0.002, 0.003, -0.015, math.radians(-2.5)], True)]
     goal = estimator.estimate_goal(goal_img)
     assert goal.valid and estimator.last_stats['goal_outline']
-    error = goal.pose - goal_true       # (z: the fit's absolute bias, ~2 mm; the CNN's 15 mm)
-    assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 2.5e-3, error
+    error = goal.pose - goal_true       # (z: ~0.02 mm, the CNN's 15 mm; ~2 mm with the
+    assert np.all(np.abs(error[:3]) < 0.5e-3), error    # outline at one height for all sides)
     assert abs(math.degrees(error[3])) < 0.3, error
     np.testing.assert_allclose(goal.variances, ALIGNED_SIGMA ** 2)
     cnn.poses = [(goal_true + [0.0, 0.0, 0.0, math.radians(90.0)], True)]  # outline misses
@@ -118,6 +118,22 @@ def test_the_goal_is_refined_by_the_part_outline(renders):
     assert goal.valid and estimator._goal is None              # the CNN's goal, no alignment
     assert not estimator.last_stats['goal_outline']            # (what evaluate counts)
     np.testing.assert_allclose(goal.pose, goal_true + [0.0, 0.0, 0.0, math.radians(90.0)])
+
+
+def test_a_goal_the_cnn_sees_end_for_end_is_turned_back_by_the_outline(renders):
+    """The CNN's flips (heading half a turn off, x and y mirrored through the part's centre):
+    the outline fitted from the turned pose too, the better fit wins, and the goal (and the
+    part on /tf with it) comes back the right way round."""
+    (goal_img, _), (goal_true, _) = renders
+    cnn = StubCNN()
+    estimator = PartAlignedEstimator(cnn)
+    flipped = part_turned(goal_true + [0.001, -0.001, 0.008, math.radians(1.5)])
+    np.testing.assert_allclose(part_turned(part_turned(goal_true)), goal_true, atol=1e-12)
+    cnn.poses = [(flipped, True)]
+    goal = estimator.estimate_goal(goal_img)
+    assert estimator.last_stats['goal_outline']
+    error = goal.pose - goal_true
+    assert np.all(np.abs(error[:3]) < 0.5e-3) and abs(math.degrees(error[3])) < 0.3, error
 
 
 def test_the_cnn_decides_validity_and_disagreement_keeps_its_estimate(renders):

@@ -229,3 +229,43 @@ def test_camera_noise_reaches_every_channel():
     image = np.full((60, 80, 3), 128, np.uint8)
     noisy = add_camera_noise(image, np.random.default_rng(0), 8.0).astype(float)
     assert noisy.reshape(-1, 3).std(axis=0) == pytest.approx([8.0] * 3, rel=0.1)
+
+
+def _block_top(sim, xy):
+    """Height above the platform (m) of the block's highest geom over each point ``xy``
+    (P, 2, the block's frame), from the MJCF's boxes and cylinders; -inf off the block."""
+    import mujoco
+    m, body = sim.model, sim.model.body('block').id
+    base = m.geom('block_body')
+    body_z = base.pos[2] - base.size[2]          # block_body stands on the platform
+    top = np.full(len(xy), -np.inf)
+    for g in (g for g in range(m.ngeom) if m.geom_bodyid[g] == body):
+        w, _, _, z = m.geom_quat[g]
+        yaw = 2.0 * math.atan2(z, w)                    # the block's geoms turn about z only
+        c, s = math.cos(yaw), math.sin(yaw)
+        d = xy - m.geom_pos[g][:2]
+        local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+        size = m.geom_size[g]
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+            inside, half_z = np.all(np.abs(local) <= size[:2], axis=1), size[2]
+        else:
+            inside, half_z = np.hypot(*local.T) <= size[0], size[1]
+        top = np.where(inside, np.maximum(top, m.geom_pos[g][2] + half_z - body_z), top)
+    return top
+
+
+def test_the_part_outline_is_the_block_top_edge_at_its_true_heights(sim):
+    """Just inside PART_OUTLINE lies the block; just outside, nothing of it; and
+    PART_OUTLINE_HEIGHTS is the height of the block there (4 mm more where block_step is
+    flush with the body's sides: an outline at one height reads that parallax as scale)."""
+    from cnn_ibvs_ros.simulation.sim import BLOCK_HEIGHT, PART_OUTLINE, PART_OUTLINE_HEIGHTS
+    corners = PART_OUTLINE
+    edges = np.roll(corners, -1, axis=0) - corners
+    t = np.linspace(0.1, 0.9, 17)
+    points = (corners[:, None] + t[None, :, None] * edges[:, None]).reshape(-1, 2)
+    normals = np.repeat(np.stack([edges[:, 1], -edges[:, 0]], 1)
+                        / np.linalg.norm(edges, axis=1)[:, None], len(t), axis=0)
+    assert np.all(np.isinf(_block_top(sim, points + 5e-5 * normals)))     # outside: no block
+    top = _block_top(sim, points - 5e-5 * normals)
+    np.testing.assert_allclose(np.repeat(PART_OUTLINE_HEIGHTS, len(t)), top, atol=2e-5)
+    assert top.max() == pytest.approx(BLOCK_HEIGHT)

@@ -46,28 +46,28 @@ from cnn_ibvs_ros.learning.edge_registration import (
     LEVELS, MAX_SETTLE, TRACK_LEVELS, TRACK_SETTLE, chamfer_starts, edge_points,
     gradient_pyramid, orientation_distances, register)
 from cnn_ibvs_ros.learning.geometric_augment import project_part_points
-from cnn_ibvs_ros.simulation.sim import BLOCK_HEIGHT, PART_OUTLINE, PART_OUTLINE_Z
+from cnn_ibvs_ros.simulation.sim import (
+    BLOCK_HEIGHT, PART_OUTLINE, PART_OUTLINE_HEIGHTS, PART_OUTLINE_Z)
 
 # Points on the part's plane (m, heading frame) through which motions and warps are converted.
 _PLANE_POINTS = np.array([[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03], [0.0, 0.0]])
 
 
-def _sample_outline(corners, spacing, z):
-    """Points every ~``spacing`` along the closed counter-clockwise polygon ``corners`` (at
-    height ``z``) and their outward normals, (P, 3) each."""
+def _sample_outline(corners, heights, spacing):
+    """Points every ~``spacing`` along the closed counter-clockwise polygon ``corners`` (side
+    i, from corner i to i + 1, at height ``heights[i]``) and their outward normals, (P, 3)."""
     points, normals = [], []
-    for start, edge in zip(corners, np.roll(corners, -1, axis=0) - corners):
+    for start, edge, z in zip(corners, np.roll(corners, -1, axis=0) - corners, heights):
         length = float(np.linalg.norm(edge))
         n = max(int(length / spacing), 1)
-        points.append(start + ((np.arange(n) + 0.5) / n)[:, None] * edge)
-        normals.append(np.repeat([[edge[1] / length, -edge[0] / length]], n, axis=0))
-    points, normals = np.vstack(points), np.vstack(normals)
-    return (np.hstack([points, np.full((len(points), 1), z)]),
-            np.hstack([normals, np.zeros((len(normals), 1))]))
+        along = start + ((np.arange(n) + 0.5) / n)[:, None] * edge
+        points.append(np.hstack([along, np.full((n, 1), z)]))
+        normals.append(np.repeat([[edge[1] / length, -edge[0] / length, 0.0]], n, axis=0))
+    return np.vstack(points), np.vstack(normals)
 
 
 # The part's outline, sampled once: the goal's and each frame's outline fit project it.
-_OUTLINE_POINTS, _OUTLINE_NORMALS = _sample_outline(PART_OUTLINE, 0.0005, PART_OUTLINE_Z)
+_OUTLINE_POINTS, _OUTLINE_NORMALS = _sample_outline(PART_OUTLINE, PART_OUTLINE_HEIGHTS, 0.0005)
 # Expected error of an aligned estimate (m, m, m, rad): its published variances.
 ALIGNED_SIGMA = np.array([0.3e-3, 0.3e-3, 1.0e-3, math.radians(0.2)])
 # Largest drop of the inlier fraction from the last acquisition that a tracked frame may show
@@ -94,6 +94,12 @@ def relative_motion(pose, goal_pose):
     frame (x = the goal image's up, y = left; z up; rz)."""
     d = _rotation(-goal_pose[3]) @ (np.asarray(pose[:2], float) - goal_pose[:2])
     return np.array([d[0], d[1], pose[2] - goal_pose[2], wrap_angle(pose[3] - goal_pose[3])])
+
+
+def part_turned(pose):
+    """The camera's pose in the frame of the part turned end for end about its origin (the
+    same image: x, y -> -x, -y, heading + pi)."""
+    return np.array([-pose[0], -pose[1], pose[2], wrap_angle(pose[3] + math.pi)])
 
 
 def compose_motion(goal_pose, motion):
@@ -205,10 +211,14 @@ class PartAlignedEstimator:
             return estimate
         self._goal = self._track = None
         k = self._camera(image.shape)
-        fit = self._fit_outline(image, estimate.pose, k, self.min_outline_inliers)
-        if fit is None:
+        # From the CNN's pose and from the part turned end for end (the CNN's flips): the
+        # outline with more of its points on an edge (the chamfer corner and the step tell).
+        fits = [fit for fit in (self._fit_outline(image, pose, k, self.min_outline_inliers)
+                                for pose in (estimate.pose, part_turned(estimate.pose)))
+                if fit is not None]
+        if not fits:
             return estimate
-        goal_pose, seen = fit
+        goal_pose, seen, _ = max(fits, key=lambda fit: fit[2])
         centre = np.array([k['cx'], k['cy']])
         mask = np.zeros(image.shape[:2], np.uint8)
         cv2.fillPoly(mask, [np.round(seen + centre).astype(np.int32)], 255)
@@ -222,8 +232,8 @@ class PartAlignedEstimator:
 
     def _fit_outline(self, image, pose, k, min_inliers):
         """The part's outline fitted to ``image``'s edges from the CNN's ``pose``: (the pose
-        it gives, the fitted outline in centred px), or None when fewer than ``min_inliers``
-        of its points are on an edge or it disagrees with the CNN."""
+        it gives, the fitted outline in centred px, the fraction of its points on an edge), or
+        None when fewer than ``min_inliers`` of them are or it disagrees with the CNN."""
         outline, normals = self._outline(pose, k)
         identity = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
         fit = register(outline, normals, self._search_region(image, [outline], k), identity)
@@ -233,7 +243,7 @@ class PartAlignedEstimator:
         motion = motion_from_warp(warp, pose[2] + BLOCK_HEIGHT - PART_OUTLINE_Z, k['fx'])
         if not self._agrees(motion, np.zeros(4)):        # (motion from the CNN's pose)
             return None
-        return compose_motion(pose, motion), outline @ warp[:, :2].T + warp[:, 2]
+        return compose_motion(pose, motion), outline @ warp[:, :2].T + warp[:, 2], fit[1]
 
     def estimate(self, image):
         """The CNN's estimate, refined by alignment when one counts (``last_stats`` says)."""

@@ -66,14 +66,21 @@ class _Appearance:
 PART_HALF_EXTENT = (0.0275, 0.0165)
 PART_CORNERS = np.array([[sx * PART_HALF_EXTENT[0], sy * PART_HALF_EXTENT[1], z]
                          for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, BLOCK_HEIGHT)])
-# The outline of the part's main top face (m, its own frame, counter-clockwise), at
-# PART_OUTLINE_Z above the platform: block_body's footprint and block_chamfer's corner (see
-# mh5_scene.xml).  Looking down, it is the part's silhouette (the parts above it lie inside).
+# The part's silhouette looking down (m, its own frame, counter-clockwise; see mh5_scene.xml):
+# block_body's footprint, block_chamfer's corner and the corner of block_rib that overhangs
+# the +y side.  PART_OUTLINE_HEIGHTS: the height above the platform of the top edge along
+# each side (corner i to i + 1): the body's top, PART_OUTLINE_Z, but the rib's, and
+# block_step's (BLOCK_HEIGHT) where the step is flush with the body's -x and +y faces.  Seen
+# from 40 mm aside, one height for all reads their parallax as ~2 mm of standoff.
 _D = 0.006 * math.sqrt(2.0)     # block_chamfer: a 6 mm half-size square turned 45 deg
-PART_OUTLINE = np.array([[-0.0275, -0.0165], [0.0275, -0.0165], [0.0275, 0.0155 - _D],
-                         [0.025 + _D, 0.013], [0.025, 0.013 + _D], [0.0285 - _D, 0.0165],
-                         [-0.0275, 0.0165]])
+PART_OUTLINE = np.array([
+    [-0.0275, -0.0165], [0.0275, -0.0165], [0.0275, 0.0155 - _D], [0.025 + _D, 0.013],
+    [0.025, 0.013 + _D], [0.020566, 0.017051], [0.020244, 0.017933], [0.016318, 0.0165],
+    [-0.0005, 0.0165], [-0.0275, 0.0165], [-0.0275, -0.0105]])
 PART_OUTLINE_Z = 0.008
+PART_OUTLINE_HEIGHTS = np.array([PART_OUTLINE_Z, PART_OUTLINE_Z, 0.0081, 0.0081, 0.0081, 0.010,
+                                 0.010, PART_OUTLINE_Z, BLOCK_HEIGHT, BLOCK_HEIGHT,
+                                 PART_OUTLINE_Z])
 HIDDEN_Z = -1.0   # z of an object taken out of the scene (under the floor)
 DISTRACTORS = tuple(f'distractor_{i}' for i in range(5))
 # Platform materials drawn by randomize_scene: training and evaluation never share one.
