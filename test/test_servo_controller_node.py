@@ -341,6 +341,9 @@ def test_bad_parameters_are_rejected(harness):
     assert not reply.results[0].successful
     assert h.node.set_parameters([Parameter('gains', value=[1.0, 1.0, 1.0, 0.5])])[0].successful
     assert h.node._controller.config.gains == (1.0, 1.0, 1.0, 0.5)
+    assert h.node._controller.config.converge_on_mean
+    assert h.node.set_parameters([Parameter('converge_on_mean', value=False)])[0].successful
+    assert not h.node._controller.config.converge_on_mean
 
 
 def test_invalid_startup_parameter_raises(ros_context):

@@ -6,7 +6,8 @@ import pytest
 
 from cnn_ibvs_ros.core.estimate import reference_to_optical
 from cnn_ibvs_ros.control.servo_law import (Sample, ServoConfig, ServoController, ServoState,
-                                    format_error, in_command_frame, proportional_velocity)
+                                    format_error, in_command_frame, mean_error,
+                                    proportional_velocity)
 
 GOAL = (0.40, 0.00, 0.35, 0.0)
 FRAME = 'part'
@@ -267,15 +268,49 @@ def test_disabled_by_default():
     assert ServoController().update(0.0, est(GOAL)).state is ServoState.DISABLED
 
 
-def test_convergence_needs_consecutive_cycles():
-    ctrl = make(converge_cycles=3)
+@pytest.mark.parametrize('on_mean, outlier', [(False, 0.0015), (True, 0.006)])
+def test_convergence_needs_consecutive_cycles(on_mean, outlier):
+    """Each error within tolerance (or their mean: then an outlier that puts the mean out)."""
+    ctrl = make(converge_cycles=3, converge_on_mean=on_mean)
     small = offset(0.0005, -0.0005, 0.0002, 0.005)
     states = [feed(ctrl, 0.1 * k, small).state for k in range(2)]
-    feed(ctrl, 0.2, offset(0.0015))  # one outlier resets the count
+    feed(ctrl, 0.2, offset(outlier))  # one outlier resets the count
     states += [feed(ctrl, 0.3 + 0.1 * k, small).state for k in range(3)]
     assert states == [ServoState.SERVOING] * 4 + [ServoState.CONVERGED]
     # a watchdog tick (no new estimate) neither counts nor drops convergence
     assert ctrl.update(0.6).converged
+
+
+def test_the_mean_of_noisy_errors_converges_where_each_of_them_does_not():
+    """Errors alternating 1.5 mm either side of the goal (tolerance 1 mm): their mean is in."""
+    for on_mean in (True, False):
+        ctrl = make(converge_cycles=4, converge_on_mean=on_mean, gains=(0.0,) * 4)
+        outs = [feed(ctrl, 0.03 * k, offset(0.0015 * (-1) ** k, 0.0003, -0.0002, 0.002))
+                for k in range(12)]
+        assert [o.converged for o in outs] == [k >= 3 and on_mean for k in range(12)]
+        assert all(o.velocity[0] == 0.0 for o in outs)      # (the law is unchanged: gain 0)
+
+
+def test_the_mean_of_headings_is_circular():
+    turned = np.array([[0.0, 0.0, 0.0, math.pi - 0.01], [0.0, 0.0, 0.0, -math.pi + 0.01]])
+    assert abs(mean_error(turned)[3]) == pytest.approx(math.pi)
+    ctrl = make(converge_cycles=2, converge_on_mean=True, gains=(0.0,) * 4)
+    ctrl.set_goal((0.4, 0.0, 0.35, 0.0), FRAME)
+    for k, rz in enumerate((math.pi - 0.01, -math.pi + 0.01, math.pi - 0.01)):
+        assert not feed(ctrl, 0.03 * k, (0.4, 0.0, 0.35, rz)).converged
+
+
+def test_noisy_estimates_converge_on_their_mean():
+    """In the simulated loop, 0.4 mm / 0.15 deg of estimate noise against 0.5 mm / 0.2 deg:
+    converged most of the time on the mean of 5, rarely on each of 5 in a row."""
+    noise = np.array([0.4e-3, 0.4e-3, 0.4e-3, math.radians(0.15)])
+    converged = {}
+    for on_mean in (True, False):
+        _, outputs, _ = _simulate_loop(1, compensate=True, frames=300, noise=noise,
+                                       converge_on_mean=on_mean, converge_cycles=5,
+                                       tolerances=(0.5e-3, 0.5e-3, 0.5e-3, math.radians(0.2)))
+        converged[on_mean] = np.mean([o.converged for o in outputs[100:]])
+    assert converged[True] > 0.8 and converged[False] < 0.2, converged
 
 
 def test_converged_keeps_commanding_the_small_p_velocity():
@@ -352,37 +387,42 @@ def test_format_error_uses_mm_and_degrees():
         'x +1.00 mm, y -2.00 mm, z +0.00 mm, rz +1.50 deg'
 
 
-def _simulate_loop(delay_frames, compensate, frames=60):
+def _simulate_loop(delay_frames, compensate, frames=60, noise=0.0, **config):
     """Default law at 30 Hz on an integrator plant; the command from image k acts from frame
-    k + delay_frames (the node's clock then reads that frame's time)."""
+    k + delay_frames (the node's clock then reads that frame's time).  ``noise``: std (m, rad)
+    of seeded Gaussian noise on each estimate.  Returns (errors, outputs, true poses)."""
     cfg = ServoConfig(delay_compensation=compensate, jump_tolerance=(0.05, 0.05, 0.05, 0.5),
-                      input_timeout=0.3, **WIDE)
+                      input_timeout=0.3, **WIDE, **config)
     ctrl = ServoController(cfg, enabled=True)
     ctrl.set_goal((0.0, 0.0, 0.0, 0.0), FRAME)
     dt, poses = 1.0 / 30.0, [np.array([0.01, -0.01, 0.02, 0.3])]
-    history = []
+    rng = np.random.default_rng(7)
+    seen = [p + rng.normal(0.0, 1.0, 4) * noise for p in poses]
+    history, outputs = [], []
     for j in range(frames):
         k = j - delay_frames                 # the image the controller has now
         velocity = np.zeros(4)
         if k >= 0:
-            out = ctrl.update(j * dt, est(poses[k], k * dt), ros_now=j * dt)
+            out = ctrl.update(j * dt, est(seen[k], k * dt), ros_now=j * dt)
             history.append(out.error)
+            outputs.append(out)
             velocity = out.velocity
         poses.append(poses[-1] + velocity * dt)
-    return np.array(history), out
+        seen.append(poses[-1] + rng.normal(0.0, 1.0, 4) * noise)
+    return np.array(history), outputs, np.array(poses)
 
 
 @pytest.mark.parametrize('delay', [0, 1, 2])
 def test_delay_compensation_converges_without_overshoot(delay):
     """The predictor keeps e[k+1] = (1 - K) e[k] with 0, 1 or 2 frames of latency."""
-    history, out = _simulate_loop(delay, compensate=True)
+    history, outputs, _ = _simulate_loop(delay, compensate=True)
     assert np.all(history * np.sign(history[0]) >= -1e-9)  # never crosses the goal
-    assert out.converged
-    assert out.delay == pytest.approx(delay / 30.0)
+    assert outputs[-1].converged
+    assert outputs[-1].delay == pytest.approx(delay / 30.0)
 
 
 def test_without_compensation_two_frames_of_delay_overshoot():
-    history, out = _simulate_loop(2, compensate=False)
+    history, _, _ = _simulate_loop(2, compensate=False)
     overshoot = np.max(-history * np.sign(history[0]), axis=0) / np.abs(history[0])
     assert np.all(overshoot > 0.1), overshoot
 

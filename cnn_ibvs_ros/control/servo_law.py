@@ -36,9 +36,13 @@ time once that clock has not advanced for ``input_timeout``:
   (image stamps by more than ``input_timeout``), or the estimate source restarted, after motion
   was commanded.  Stays until :meth:`set_enabled`.
 * ``servoing``    -- commanding the P velocity.
-* ``converged``   -- every |e_i| stayed below ``tolerances[i]`` for ``converge_cycles``
-  consecutive estimates.  The P velocity is still commanded; the state is left only when some
-  |e_i| exceeds ``hysteresis * tolerances[i]``.
+* ``converged``   -- the mean of the last ``converge_cycles`` consecutive trusted errors is
+  below ``tolerances[i]`` on every axis (``converge_on_mean``; off: each of them is).  The P
+  velocity is still commanded; the state is left only when some |e_i| of that mean (off: of
+  the latest error) exceeds ``hysteresis * tolerances[i]``.  The mean averages the estimate's
+  frame-to-frame noise at the goal (under sensor noise the fine stage's z moves by 1-2 mm
+  while the arm stands within 0.3 mm), which five errors in a row within 0.5 mm rarely get
+  through; it cannot tell a bias (a mean off by 1 mm for many frames) from the truth.
 
 Every stop sends one zero command (``ServoOutput.command``) and then nothing.
 """
@@ -113,6 +117,8 @@ class ServoConfig:
         bounds MAX_LINEAR_SPEED / MAX_ANGULAR_SPEED).
     tolerances: convergence tolerances on |e_i|, m and rad (> 0).
     converge_cycles: consecutive in-tolerance estimates needed to declare convergence (>= 1).
+    converge_on_mean: converge on the mean of the last ``converge_cycles`` errors (Rz: their
+        circular mean) instead of on each of them (module docstring).
     hysteresis: converged is kept while every |e_i| <= hysteresis * tolerances[i] (>= 1).
     input_timeout: an estimate older than this (s, by arrival, on the node's clock; on wall time
         once that clock has stopped for as long) is stale; 2 / estimate_rate .. MAX_INPUT_TIMEOUT.
@@ -144,6 +150,7 @@ class ServoConfig:
     max_speed: tuple = (0.1, 0.1, 0.1, 1.0)
     tolerances: tuple = (0.0005, 0.0005, 0.0005, math.radians(0.2))
     converge_cycles: int = 5
+    converge_on_mean: bool = True
     hysteresis: float = 2.0
     input_timeout: float = 0.3
     estimate_rate: float = 30.0
@@ -213,6 +220,14 @@ def in_command_frame(velocity, heading, command_frame):
     if command_frame == BASE_FRAME:
         return np.asarray(velocity, dtype=float).copy()
     return reference_to_optical(velocity, heading)
+
+
+def mean_error(errors):
+    """Mean of errors (K, 4): x, y, z averaged, Rz as the circular mean (wrapped)."""
+    errors = np.asarray(errors, dtype=float)
+    mean = errors.mean(axis=0)
+    mean[3] = math.atan2(np.sin(errors[:, 3]).mean(), np.cos(errors[:, 3]).mean())
+    return mean
 
 
 def format_error(error):
@@ -289,6 +304,7 @@ class ServoController:
         self._armed = False             # motion commanded since the last enable
         self._stopped = True            # the last command sent was zero (or none yet)
         self._in_tolerance = 0
+        self._recent = []               # the latest errors since convergence was reset
         self._converged = False
         self._delay = None
 
@@ -377,7 +393,8 @@ class ServoController:
         else:
             state = ServoState.SERVOING
             reason = (f'e: {format_error(error)}; within tolerance for '
-                      f'{self._in_tolerance}/{cfg.converge_cycles} estimates{note}')
+                      f'{self._in_tolerance}/{cfg.converge_cycles} estimates'
+                      f'{" (their mean)" if cfg.converge_on_mean else ""}{note}')
         command = None
         if sample is not None:       # one command per estimate
             command = in_command_frame(velocity, predicted[3], cfg.command_frame)
@@ -565,15 +582,21 @@ class ServoController:
 
     def _track_convergence(self, error):
         cfg = self.config
-        magnitude = np.abs(error)
         tolerance = np.asarray(cfg.tolerances)
+        self._recent = (self._recent + [np.asarray(error, float)])[-cfg.converge_cycles:]
+        magnitude = np.abs(mean_error(self._recent) if cfg.converge_on_mean else error)
         if self._converged:
             if np.any(magnitude > cfg.hysteresis * tolerance):
                 self._reset_convergence()
             return
-        self._in_tolerance = self._in_tolerance + 1 if np.all(magnitude < tolerance) else 0
+        inside = np.all(magnitude < tolerance)
+        if cfg.converge_on_mean:     # the mean of the last k (up to converge_cycles) errors
+            self._in_tolerance = len(self._recent) if inside else 0
+        else:
+            self._in_tolerance = self._in_tolerance + 1 if inside else 0
         self._converged = self._in_tolerance >= cfg.converge_cycles
 
     def _reset_convergence(self):
         self._in_tolerance = 0
+        self._recent = []
         self._converged = False

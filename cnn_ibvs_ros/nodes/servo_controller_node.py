@@ -46,7 +46,8 @@ LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 LATEST_ESTIMATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
                                  durability=DurabilityPolicy.VOLATILE)
-CONFIG_FIELDS = ('gains', 'max_speed', 'tolerances', 'converge_cycles', 'hysteresis',
+CONFIG_FIELDS = ('gains', 'max_speed', 'tolerances', 'converge_cycles', 'converge_on_mean',
+                 'hysteresis',
                  'input_timeout', 'estimate_rate', 'jump_tolerance', 'trusted_min',
                  'trusted_max', 'reference_frame', 'command_frame', 'delay_compensation',
                  'reanchor_after')
@@ -79,6 +80,9 @@ def _parameter_table():
          'convergence tolerances on |e| [x, y, z, rz] in m, m, m, rad (> 0)'),
         ('converge_cycles', cfg.converge_cycles,
          'consecutive estimates with every |e| under tolerance to converge (>= 1)'),
+        ('converge_on_mean', cfg.converge_on_mean,
+         'converge on the mean of the last converge_cycles errors (Rz: circular mean), not on '
+         'each of them: frame-to-frame noise of the estimate at the goal is averaged'),
         ('hysteresis', cfg.hysteresis,
          'converged is kept while every |e| <= hysteresis * tolerance (>= 1)'),
         ('input_timeout', cfg.input_timeout, f'an estimate older than this (s of node time, of '
