@@ -11,9 +11,10 @@
     # node dies to 9-14 mm (50 ms of command_timeout + the command in flight, 0.17 m/s
     # diagonally; docs/safety.md); 0.25 m/s converges faster from far but travels 22-36 mm.
     max_speed: [0.1, 0.1, 0.1, 1.0]
-    # Convergence: the mean of the last converge_cycles errors under these (0.5 mm, 0.5 mm,
-    # 0.5 mm, 0.2 deg) on every axis (converge_on_mean false: each of them); left again only
-    # when some |e| of that mean exceeds hysteresis * tolerance.
+    # Convergence: every |e| under these (0.5 mm, 0.5 mm, 0.5 mm, 0.2 deg) for converge_cycles
+    # consecutive estimates, or (converge_on_mean) their mean, where the estimates' variances
+    # resolve the tolerances in a mean of converge_cycles; left again only when some |e| (of
+    # the mean) exceeds hysteresis * tolerance.
     tolerances: [0.0005, 0.0005, 0.0005, 0.0034906585039886592]
     converge_cycles: 5
     converge_on_mean: true

@@ -29,8 +29,11 @@ def offset(dx=0.0, dy=0.0, dz=0.0, drz=0.0):
     return np.add(GOAL, (dx, dy, dz, drz))
 
 
-def est(pose, t=None, valid=True, frame=FRAME):
-    return Sample(np.asarray(pose, dtype=float), valid, frame, t)
+PRECISE = np.array([0.2e-3, 0.2e-3, 0.2e-3, 0.002]) ** 2    # variances that resolve 1 mm / 0.01
+
+
+def est(pose, t=None, valid=True, frame=FRAME, variances=None):
+    return Sample(np.asarray(pose, dtype=float), valid, frame, t, variances=variances)
 
 
 def feed(ctrl, t, pose, **kw):
@@ -273,22 +276,27 @@ def test_convergence_needs_consecutive_cycles(on_mean, outlier):
     """Each error within tolerance (or their mean: then an outlier that puts the mean out)."""
     ctrl = make(converge_cycles=3, converge_on_mean=on_mean)
     small = offset(0.0005, -0.0005, 0.0002, 0.005)
-    states = [feed(ctrl, 0.1 * k, small).state for k in range(2)]
-    feed(ctrl, 0.2, offset(outlier))  # one outlier resets the count
-    states += [feed(ctrl, 0.3 + 0.1 * k, small).state for k in range(3)]
+    states = [feed(ctrl, 0.1 * k, small, variances=PRECISE).state for k in range(2)]
+    feed(ctrl, 0.2, offset(outlier), variances=PRECISE)  # one outlier resets the count
+    states += [feed(ctrl, 0.3 + 0.1 * k, small, variances=PRECISE).state for k in range(3)]
     assert states == [ServoState.SERVOING] * 4 + [ServoState.CONVERGED]
     # a watchdog tick (no new estimate) neither counts nor drops convergence
     assert ctrl.update(0.6).converged
 
 
-def test_the_mean_of_noisy_errors_converges_where_each_of_them_does_not():
-    """Errors alternating 1.5 mm either side of the goal (tolerance 1 mm): their mean is in."""
-    for on_mean in (True, False):
-        ctrl = make(converge_cycles=4, converge_on_mean=on_mean, gains=(0.0,) * 4)
-        outs = [feed(ctrl, 0.03 * k, offset(0.0015 * (-1) ** k, 0.0003, -0.0002, 0.002))
-                for k in range(12)]
-        assert [o.converged for o in outs] == [k >= 3 and on_mean for k in range(12)]
-        assert all(o.velocity[0] == 0.0 for o in outs)      # (the law is unchanged: gain 0)
+@pytest.mark.parametrize('on_mean, variances, converges', [
+    (True, PRECISE, True), (False, PRECISE, False),
+    (True, np.array([5e-3, 5e-3, 5e-3, 0.05]) ** 2, False),    # the mean cannot resolve 1 mm
+    (True, None, False)])                                       # (variances unknown)
+def test_the_mean_of_noisy_errors_converges_where_each_of_them_does_not(on_mean, variances,
+                                                                       converges):
+    """Errors alternating 1.5 mm either side of the goal (tolerance 1 mm): their mean is in,
+    where the estimates' variances say a mean of 4 resolves the tolerance."""
+    ctrl = make(converge_cycles=4, converge_on_mean=on_mean, gains=(0.0,) * 4)
+    outs = [feed(ctrl, 0.03 * k, offset(0.0015 * (-1) ** k, 0.0003, -0.0002, 0.002),
+                 variances=variances) for k in range(12)]
+    assert [o.converged for o in outs] == [k >= 3 and converges for k in range(12)]
+    assert all(o.velocity[0] == 0.0 for o in outs)      # (the law is unchanged: gain 0)
 
 
 def test_the_mean_of_headings_is_circular():
@@ -297,7 +305,7 @@ def test_the_mean_of_headings_is_circular():
     ctrl = make(converge_cycles=2, converge_on_mean=True, gains=(0.0,) * 4)
     ctrl.set_goal((0.4, 0.0, 0.35, 0.0), FRAME)
     for k, rz in enumerate((math.pi - 0.01, -math.pi + 0.01, math.pi - 0.01)):
-        assert not feed(ctrl, 0.03 * k, (0.4, 0.0, 0.35, rz)).converged
+        assert not feed(ctrl, 0.03 * k, (0.4, 0.0, 0.35, rz), variances=PRECISE).converged
 
 
 def test_noisy_estimates_converge_on_their_mean():
@@ -403,7 +411,8 @@ def _simulate_loop(delay_frames, compensate, frames=60, noise=0.0, **config):
         k = j - delay_frames                 # the image the controller has now
         velocity = np.zeros(4)
         if k >= 0:
-            out = ctrl.update(j * dt, est(seen[k], k * dt), ros_now=j * dt)
+            sample = est(seen[k], k * dt, variances=np.square(noise) * np.ones(4))
+            out = ctrl.update(j * dt, sample, ros_now=j * dt)
             history.append(out.error)
             outputs.append(out)
             velocity = out.velocity

@@ -36,13 +36,16 @@ time once that clock has not advanced for ``input_timeout``:
   (image stamps by more than ``input_timeout``), or the estimate source restarted, after motion
   was commanded.  Stays until :meth:`set_enabled`.
 * ``servoing``    -- commanding the P velocity.
-* ``converged``   -- the mean of the last ``converge_cycles`` consecutive trusted errors is
-  below ``tolerances[i]`` on every axis (``converge_on_mean``; off: each of them is).  The P
-  velocity is still commanded; the state is left only when some |e_i| of that mean (off: of
-  the latest error) exceeds ``hysteresis * tolerances[i]``.  The mean averages the estimate's
-  frame-to-frame noise at the goal (under sensor noise the fine stage's z moves by 1-2 mm
+* ``converged``   -- every |e_i| stayed below ``tolerances[i]`` for ``converge_cycles``
+  consecutive estimates, or (``converge_on_mean``) the mean of those errors did, where the
+  estimates' own variances say their mean resolves the tolerance (sqrt(mean variance /
+  converge_cycles) < tolerance on every axis).  The P velocity is still commanded; the state
+  is left only when some |e_i| of the latest error (of the mean) exceeds
+  ``hysteresis * tolerances[i]``.  The mean averages the frame-to-frame noise of a precise
+  estimate at the goal (under sensor noise the fine stage's z, sigma 1 mm, moves by 1-2 mm
   while the arm stands within 0.3 mm), which five errors in a row within 0.5 mm rarely get
-  through; it cannot tell a bias (a mean off by 1 mm for many frames) from the truth.
+  through; an estimate that cannot resolve the tolerance (the CNN's alone, sigma ~5 mm in z)
+  is not averaged into a claim it cannot make.  No rule tells a bias from the truth.
 
 Every stop sends one zero command (``ServoOutput.command``) and then nothing.
 """
@@ -118,8 +121,10 @@ class ServoConfig:
     tolerances: convergence tolerances on |e_i|, m and rad (> 0).
     converge_cycles: consecutive in-tolerance estimates needed to declare convergence (>= 1).
     converge_on_mean: converge on the mean of the last ``converge_cycles`` errors (Rz: their
-        circular mean) instead of on each of them (module docstring).
-    hysteresis: converged is kept while every |e_i| <= hysteresis * tolerances[i] (>= 1).
+        circular mean) instead of on each of them where the estimates' variances resolve the
+        tolerances (module docstring).
+    hysteresis: converged is kept while every |e_i| (of the mean, with converge_on_mean) <=
+        hysteresis * tolerances[i] (>= 1).
     input_timeout: an estimate older than this (s, by arrival, on the node's clock; on wall time
         once that clock has stopped for as long) is stale; 2 / estimate_rate .. MAX_INPUT_TIMEOUT.
     estimate_rate: the rate estimates come at (Hz); bounds the gains and the timeout.
@@ -248,7 +253,8 @@ class Sample:
     """One current estimate as the controller receives it.
 
     pose: (4,) in ``frame``; valid: the estimator's verdict (False = never act on it);
-    image_time: its image's stamp on the node's clock (s), or None; reason: why invalid.
+    image_time: its image's stamp on the node's clock (s), or None; reason: why invalid;
+    variances: (4,) the estimator's variances of x, y, z, rz, or None (unknown).
     """
 
     pose: np.ndarray
@@ -256,6 +262,7 @@ class Sample:
     frame: str = ''
     image_time: object = None
     reason: str = ''
+    variances: object = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -383,7 +390,7 @@ class ServoController:
             return self._stop(error, state, reason, ros_now)
         cfg = self.config
         if sample is not None:
-            self._track_convergence(error)
+            self._track_convergence(error, sample.variances)
         predicted, note = self._predicted_pose(ros_now)
         velocity = proportional_velocity(pose_error(predicted, self._goal), cfg.gains,
                                          cfg.max_speed)
@@ -393,8 +400,7 @@ class ServoController:
         else:
             state = ServoState.SERVOING
             reason = (f'e: {format_error(error)}; within tolerance for '
-                      f'{self._in_tolerance}/{cfg.converge_cycles} estimates'
-                      f'{" (their mean)" if cfg.converge_on_mean else ""}{note}')
+                      f'{self._in_tolerance}/{cfg.converge_cycles} estimates{note}')
         command = None
         if sample is not None:       # one command per estimate
             command = in_command_frame(velocity, predicted[3], cfg.command_frame)
@@ -580,17 +586,21 @@ class ServoController:
             return ServoState.UNTRUSTED, self._untrusted
         return None, None
 
-    def _track_convergence(self, error):
+    def _track_convergence(self, error, variances):
         cfg = self.config
         tolerance = np.asarray(cfg.tolerances)
-        self._recent = (self._recent + [np.asarray(error, float)])[-cfg.converge_cycles:]
-        magnitude = np.abs(mean_error(self._recent) if cfg.converge_on_mean else error)
+        variances = np.full(4, np.inf) if variances is None else np.asarray(variances, float)
+        self._recent = (self._recent + [(np.asarray(error, float), variances)])[
+            -cfg.converge_cycles:]
+        on_mean = cfg.converge_on_mean and np.all(np.sqrt(
+            np.mean([v for _, v in self._recent], axis=0) / cfg.converge_cycles) < tolerance)
+        magnitude = np.abs(mean_error([e for e, _ in self._recent]) if on_mean else error)
         if self._converged:
             if np.any(magnitude > cfg.hysteresis * tolerance):
                 self._reset_convergence()
             return
         inside = np.all(magnitude < tolerance)
-        if cfg.converge_on_mean:     # the mean of the last k (up to converge_cycles) errors
+        if on_mean:     # the mean of the last k (up to converge_cycles) errors
             self._in_tolerance = len(self._recent) if inside else 0
         else:
             self._in_tolerance = self._in_tolerance + 1 if inside else 0

@@ -82,9 +82,11 @@ def _parameter_table():
          'consecutive estimates with every |e| under tolerance to converge (>= 1)'),
         ('converge_on_mean', cfg.converge_on_mean,
          'converge on the mean of the last converge_cycles errors (Rz: circular mean), not on '
-         'each of them: frame-to-frame noise of the estimate at the goal is averaged'),
+         'each of them, where the estimates\' variances resolve the tolerances: their '
+         'frame-to-frame noise at the goal is averaged'),
         ('hysteresis', cfg.hysteresis,
-         'converged is kept while every |e| <= hysteresis * tolerance (>= 1)'),
+         'converged is kept while every |e| (of the mean, with converge_on_mean) <= '
+         'hysteresis * tolerance (>= 1)'),
         ('input_timeout', cfg.input_timeout, f'an estimate older than this (s of node time, of '
          f'wall time once the clock stops; 2 / estimate_rate .. {MAX_INPUT_TIMEOUT:g}) is lost: '
          f'fault after motion'),
@@ -218,7 +220,7 @@ class ServoControllerNode(Node):
                 self._controller.fault('the pose estimator restarted (publication sequence '
                                        f'numbers began again: {seq} after {self._last_seq})')
             self._last_seq = seq
-        pose, valid, _ = pose_cov_stamped_to_estimate(msg)
+        pose, valid, variances = pose_cov_stamped_to_estimate(msg)
         stamp = _seconds(msg.header.stamp) or None
         rate = self._controller.config.estimate_rate
         if stamp is not None and self._last_stamp is not None and \
@@ -227,7 +229,7 @@ class ServoControllerNode(Node):
         self._last_stamp = stamp
         self._estimate_frame = msg.header.frame_id
         sample = Sample(pose, valid, msg.header.frame_id, stamp,
-                        '' if valid else 'infinite covariance or NaN pose')
+                        '' if valid else 'infinite covariance or NaN pose', variances)
         try:
             out = self._update(sample)
         except ValueError as exc:
