@@ -311,7 +311,8 @@ class ServoController:
         self._armed = False             # motion commanded since the last enable
         self._stopped = True            # the last command sent was zero (or none yet)
         self._in_tolerance = 0
-        self._recent = []               # the latest errors since convergence was reset
+        self._recent = []               # (error, variances) of the latest estimates since
+                                        # convergence was reset, at most converge_cycles
         self._converged = False
         self._delay = None
 

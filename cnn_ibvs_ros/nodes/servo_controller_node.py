@@ -47,10 +47,9 @@ LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 LATEST_ESTIMATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
                                  durability=DurabilityPolicy.VOLATILE)
 CONFIG_FIELDS = ('gains', 'max_speed', 'tolerances', 'converge_cycles', 'converge_on_mean',
-                 'hysteresis',
-                 'input_timeout', 'estimate_rate', 'jump_tolerance', 'trusted_min',
-                 'trusted_max', 'reference_frame', 'command_frame', 'delay_compensation',
-                 'reanchor_after')
+                 'hysteresis', 'input_timeout', 'estimate_rate', 'jump_tolerance',
+                 'trusted_min', 'trusted_max', 'reference_frame', 'command_frame',
+                 'delay_compensation', 'reanchor_after')
 DIAGNOSTIC_LEVELS = {
     ServoState.DISABLED: DiagnosticStatus.OK,
     ServoState.IDLE: DiagnosticStatus.OK,

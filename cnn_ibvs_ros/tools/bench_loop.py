@@ -227,7 +227,8 @@ def run(args):
         print(json.dumps(figures, indent=2))
         return 0
     print(f"over {figures['duration_s']:g} s at the camera rate (method {figures['method']}, "
-          f"crop stage {figures['crop_model'] or 'shipped'}, thread_priority {figures['thread_priority']}): {figures['frames_published']} frames "
+          f"crop stage {figures['crop_model'] or 'shipped'}, "
+          f"thread_priority {figures['thread_priority']}): {figures['frames_published']} frames "
           f"published, {figures['frames_dropped']} without an estimate, "
           f"{figures['commands_missing']} without a command")
     for name in ('image_to_estimate', 'image_to_command'):
