@@ -4,6 +4,7 @@ import math
 import cv2
 import numpy as np
 
+from cnn_ibvs_ros.learning import edge_registration
 from cnn_ibvs_ros.learning.edge_registration import (CHAMFER_CAP, chamfer_starts, colour_gradients,
                                                      edge_points, gradient_pyramid,
                                                      orientation_distances, register)
@@ -65,6 +66,37 @@ def test_an_image_registered_onto_itself_comes_back_to_the_identity():
         assert abs(math.hypot(warp[0, 0], warp[1, 0]) - 1.0) < 2e-5     # (bilinear: 1.5e-4)
         moved = points @ warp[:, :2].T + warp[:, 2]
         assert np.max(np.linalg.norm(moved - points, axis=1)) < 0.005     # px (bilinear: 0.02)
+
+
+def test_the_figures_of_a_settled_fit_are_those_at_its_warp(monkeypatch):
+    """The inliers and rms come from the settling pass (no extra pass), yet are what the
+    returned warp gives; a looser settled_px stops sooner, a fraction of a pixel away."""
+    goal = pattern()
+    points, normals, _ = edge_points(goal, np.full(SIZE, 255, np.uint8))
+    truth = similarity(1.02, 2.0, 1.5, -1.0)
+    current = cv2.warpAffine(goal, truth, (SIZE[1], SIZE[0]), flags=cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_REPLICATE)
+    pyramid = gradient_pyramid(current, origin=(0.0, 0.0), levels=((1, (3.0, 1.5)),))
+    start = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    calls = []
+    real = edge_registration._distances
+
+    def counted(*args):
+        calls.append(args[-1])
+        return real(*args)
+
+    monkeypatch.setattr(edge_registration, '_distances', counted)
+    warp, inliers, rms = register(points, normals, pyramid, start, 6, 0.02)
+    strict = len(calls)
+    calls.clear()
+    loose = register(points, normals, pyramid, start, 6, 0.5)
+    d = real(points, normals, *pyramid[0][1:4], warp, 1.5)[0]
+    on_edge = np.abs(np.nan_to_num(d, nan=np.inf)) <= 1.0
+    assert inliers > 0.9 and abs(on_edge.mean() - inliers) <= 2.0 / len(points)
+    assert abs(float(np.sqrt(np.mean(d[on_edge] ** 2))) - rms) < 0.02
+    assert len(calls) < strict
+    moved = [points @ w[:, :2].T + w[:, 2] for w in (warp, loose[0])]
+    assert np.max(np.linalg.norm(moved[0] - moved[1], axis=1)) < 0.5       # px
 
 
 def test_nothing_to_register_on_is_none():

@@ -202,9 +202,10 @@ class StubCropStage(StubCNN):
                         np.full(4, 1e-4), '' if valid else 'crop: part not in view')
 
 
-def test_a_tracked_frame_is_checked_at_the_tracked_pose_alone(renders):
+def test_a_tracked_frame_is_checked_at_the_predicted_pose_alone(renders):
     """With a coarse stage that checks a known pose, tracking runs no first network: the
-    crop stage looks at the tracked pose and its validity decides; invalid ends the lock."""
+    crop stage looks at the predicted pose (while the registration runs beside it) and its
+    validity decides; invalid ends the lock."""
     (goal_img, cur_img), (goal_true, cur_true) = renders
     coarse = StubCropStage()
     estimator = PartAlignedEstimator(coarse)
@@ -213,10 +214,13 @@ def test_a_tracked_frame_is_checked_at_the_tracked_pose_alone(renders):
     goal = estimator.estimate_goal(goal_img)
     estimator.estimate(cur_img)                      # acquired: the coarse estimate, no check
     assert estimator.last_stats['aligned'] and not coarse.asked and len(coarse.poses) == 1
-    estimate = estimator.estimate(cur_img)           # tracked: checked where it tracked
+    predicted = compose_motion(goal.pose, motion_from_warp(
+        estimator._predicted_warp(), goal.pose[2], estimator.intrinsics['fx']))
+    estimate = estimator.estimate(cur_img)           # tracked: checked where it was predicted
     assert estimate.valid and estimator.last_stats['aligned'] and estimate.confidence == 0.95
     assert len(coarse.poses) == 1 and len(coarse.asked) == 1     # the first stage not run
-    np.testing.assert_allclose(coarse.asked[0], estimate.pose)
+    np.testing.assert_allclose(coarse.asked[0], predicted)
+    np.testing.assert_allclose(coarse.asked[0], estimate.pose, atol=1e-3)
     error = _motion_error(estimate, goal, cur_true, goal_true)
     assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
     estimate = estimator.estimate(cur_img)           # the check says no: invalid, lock ended

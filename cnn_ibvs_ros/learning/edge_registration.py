@@ -16,8 +16,9 @@ import numpy as np
 # wide at half resolution for the CNN's start, then narrowing so that nearby edges (the part's
 # own steps, shadows) do not compete.
 LEVELS = ((2, (8.0, 4.0, 2.0)), (1, (3.0, 2.0, 1.5)))
-# While tracking (a start within a few px): full resolution only, and fewer passes.
-TRACK_LEVELS, TRACK_SETTLE = ((1, (3.0, 1.5)),), 2
+# While tracking (a start within a few px): full resolution only, fewer passes, and settled
+# sooner (the next frame goes on from this one's warp; at 0.02 px most frames took a third pass).
+TRACK_LEVELS, TRACK_SETTLE, TRACK_SETTLED_PX = ((1, (3.0, 1.5)),), 2, 0.05
 SAMPLE_STEP = 0.5          # px between samples along a normal
 INLIER_PX = 1.0            # |normal distance| of an inlier after the last pass
 MAX_SETTLE, SETTLED_PX = 6, 0.02   # extra passes at the last radius; the move that is settled
@@ -35,13 +36,15 @@ def colour_gradients(image, blur_sigma=1.0):
     return gx, gy
 
 
-def _along(gx, gy, points, normals):
-    """max over channels of |gradient . normal| (float32) sampled at ``points`` (N, S, 2),
-    ``normals`` (N, 1 or S, 2)."""
-    mx, my = points[..., 0].astype(np.float32), points[..., 1].astype(np.float32)
+def _along(gx, gy, points, normals, offsets):
+    """max over channels of |gradient . normal| (float32, (N, S)) at the ``offsets`` (S,) px
+    along ``normals`` (N, 2, unit) from ``points`` (N, 2), in the gradients' pixels."""
+    p, n = np.asarray(points, np.float32), np.asarray(normals, np.float32)
+    nx, ny = n[:, :1], n[:, 1:]
+    off = np.asarray(offsets, np.float32)[None, :]
+    mx, my = p[:, :1] + off * nx, p[:, 1:] + off * ny
     sx = cv2.remap(gx, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_CONSTANT)
     sy = cv2.remap(gy, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_CONSTANT)
-    nx, ny = normals[..., 0].astype(np.float32), normals[..., 1].astype(np.float32)
     if sx.ndim == 2:
         return np.abs(sx * nx + sy * ny)
     return np.maximum.reduce([np.abs(sx[..., c] * nx + sy[..., c] * ny)
@@ -86,8 +89,7 @@ def edge_points(image, mask, max_points=400, min_fraction=0.15, blur_sigma=1.0):
     points = np.stack([xs, ys], axis=1).astype(np.float64)
     # Non-maximum suppression along the normal, then the sub-pixel position of the ridge.
     offsets = np.arange(-1.0, 1.0 + SAMPLE_STEP / 2, SAMPLE_STEP)   # as the search samples
-    profile = _along(gx, gy, points[:, None, :] + offsets[None, :, None] * normals[:, None, :],
-                     normals[:, None, :])
+    profile = _along(gx, gy, points, normals, offsets)
     shift, _ = _peak(profile, offsets)
     ridge = np.abs(np.nan_to_num(shift, nan=1.0)) <= 0.5     # the ridge is at this pixel
     points = points[ridge] + shift[ridge, None] * normals[ridge]
@@ -100,11 +102,14 @@ def edge_points(image, mask, max_points=400, min_fraction=0.15, blur_sigma=1.0):
 
 def _solve(points, normals, targets, weights):
     """Weighted least-squares similarity minimising the normal distances to ``targets``."""
-    centre = np.average(points, axis=0, weights=weights)
+    centre = weights @ points / weights.sum()
     p = points - centre
     nx, ny = normals[:, 0], normals[:, 1]
-    jac = np.stack([nx * p[:, 0] + ny * p[:, 1], ny * p[:, 0] - nx * p[:, 1], nx, ny], axis=1)
-    rhs = np.sum(normals * targets, axis=1)
+    jac = np.empty((len(p), 4))      # (filled column by column: np.stack costs twice as much)
+    jac[:, 0] = nx * p[:, 0] + ny * p[:, 1]
+    jac[:, 1] = ny * p[:, 0] - nx * p[:, 1]
+    jac[:, 2], jac[:, 3] = nx, ny
+    rhs = nx * targets[:, 0] + ny * targets[:, 1]
     wj = jac * weights[:, None]
     a, b, tx, ty = np.linalg.solve(wj.T @ jac + 1e-9 * np.eye(4), wj.T @ rhs)
     rot = np.array([[a, -b], [b, a]])
@@ -118,8 +123,7 @@ def _distances(points, normals, gx, gy, origin, warp, radius):
     moved = points @ warp[:, :2].T + warp[:, 2]
     rot = normals @ warp[:, :2].T
     rot /= np.linalg.norm(rot, axis=1, keepdims=True)
-    samples = moved[:, None, :] - origin + offsets[None, :, None] * rot[:, None, :]
-    strength = _along(gx, gy, samples, rot[:, None, :])
+    strength = _along(gx, gy, moved - origin, rot, offsets)
     return _peak(strength, offsets)[0], moved, rot
 
 
@@ -137,15 +141,18 @@ def gradient_pyramid(image, origin, levels=LEVELS):
     return pyramid
 
 
-def register(points, normals, pyramid, warp, max_settle=MAX_SETTLE):
+def register(points, normals, pyramid, warp, max_settle=MAX_SETTLE, settled_px=SETTLED_PX):
     """Fit the similarity that puts ``points`` (with ``normals``) on the edges of the
     ``pyramid`` (:func:`gradient_pyramid`), coarse to fine, starting from ``warp``.  Returns
     (warp, inlier fraction, rms of the inliers' normal distances in px) or None when too few
-    edges were found to fit.  ``max_settle``: most extra passes at each level's last radius."""
+    edges were found to fit.  ``max_settle``: most extra passes at each level's last radius,
+    until a pass moves no point by ``settled_px``."""
     warp = np.asarray(warp, np.float64).copy()
+    settled = None      # the last level's distances (px of the level) where its fit settled
     for factor, gx, gy, origin, radii in pyramid:
         pts = points / factor
         warp[:, 2] /= factor
+        settled = None
         # The last radius again until the fit settles (at most max_settle more passes).
         for radius in radii + (radii[-1],) * max_settle:
             d, moved, rot = _distances(pts, normals, gx, gy, origin, warp, radius)
@@ -158,13 +165,16 @@ def register(points, normals, pyramid, warp, max_settle=MAX_SETTLE):
             update = _solve(moved, rot, targets, weights)
             warp = update @ np.vstack([warp, [0.0, 0.0, 1.0]])
             if radius == radii[-1] and np.max(np.abs(moved @ update[:, :2].T + update[:, 2]
-                                                     - moved)) < SETTLED_PX:
+                                                     - moved)) < settled_px:
+                settled = d     # (the last update moved no point by settled_px: still so)
                 break
         warp[:, 2] *= factor
     factor, gx, gy, origin, radii = pyramid[-1]
-    warp_here = warp.copy()
-    warp_here[:, 2] /= factor
-    d = _distances(points / factor, normals, gx, gy, origin, warp_here, radii[-1])[0] * factor
+    if settled is None:
+        warp_here = warp.copy()
+        warp_here[:, 2] /= factor
+        settled = _distances(points / factor, normals, gx, gy, origin, warp_here, radii[-1])[0]
+    d = settled * factor
     inliers = np.abs(np.nan_to_num(d, nan=np.inf)) <= INLIER_PX
     rms = float(np.sqrt(np.mean(d[inliers] ** 2))) if inliers.any() else float('inf')
     return warp, float(inliers.mean()), rms

@@ -27,7 +27,9 @@ new light or colour changes little; :mod:`~cnn_ibvs_ros.learning.edge_registrati
   its inlier fraction stays within ``TRACK_INLIER_DROP`` of the acquisition's.  With a coarse
   stage that can check a known pose (``estimate_near``: the crop stage of
   :mod:`~cnn_ibvs_ros.learning.crop_stage`), a tracked frame is checked by it alone, at the
-  tracked pose, and the first network does not run.
+  pose the track predicts (a frame's motion from the tracked one, well inside the crop's
+  margin), on the calling thread while a helper thread registers: the first network does not
+  run, and the frame costs the longer of the two rather than their sum.
 
 An alignment counts only when at least ``min_inliers`` of the goal's points lie on an edge
 (within 1 px); otherwise the CNN's estimate goes out unchanged.  The coarse stage's validity
@@ -35,6 +37,7 @@ decides validity either way: an invalid frame goes out invalid and ends the lock
 """
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import cv2
 import numpy as np
@@ -43,8 +46,8 @@ from cnn_ibvs_ros.core.estimate import PART_FRAME, Estimate
 from cnn_ibvs_ros.core.pose import wrap_angle
 from cnn_ibvs_ros.learning.classical import default_intrinsics, fit_similarity, scale_intrinsics
 from cnn_ibvs_ros.learning.edge_registration import (
-    LEVELS, MAX_SETTLE, TRACK_LEVELS, TRACK_SETTLE, chamfer_starts, edge_points,
-    gradient_pyramid, orientation_distances, register)
+    LEVELS, MAX_SETTLE, SETTLED_PX, TRACK_LEVELS, TRACK_SETTLE, TRACK_SETTLED_PX,
+    chamfer_starts, edge_points, gradient_pyramid, orientation_distances, register)
 from cnn_ibvs_ros.learning.geometric_augment import project_part_points
 from cnn_ibvs_ros.simulation.sim import (
     BLOCK_HEIGHT, PART_OUTLINE, PART_OUTLINE_HEIGHTS, PART_OUTLINE_Z)
@@ -176,6 +179,7 @@ class PartAlignedEstimator:
         self._goal = None       # (CNN goal pose, edge points and normals (centred px), intrinsics)
         self._track = None      # the last two accepted warps (centred px; the first may be None)
         self._acquired_inliers = 0.0    # the inlier fraction of the last acquisition
+        self._pool = None       # the thread that registers a tracked frame beside the check
         self.last_stats = {}
 
     def __getattr__(self, name):
@@ -252,12 +256,19 @@ class PartAlignedEstimator:
         tracked = (self._track is not None and self._goal is not None
                    and self._camera(image.shape) == self._goal[3])
         near = getattr(self.cnn, 'estimate_near', None)
-        best = self._track_frame(image) if tracked and near is not None else None
+        best = check = None
+        if tracked and near is not None:
+            # A coarse stage that checks a known pose (the crop stage) looks only there: at
+            # the predicted pose, while the registration runs beside it.
+            goal_pose, _, _, k = self._goal
+            predicted = compose_motion(goal_pose, motion_from_warp(
+                self._predicted_warp(), goal_pose[2], k['fx']))
+            tracking = self._helper().submit(self._track_frame, image)
+            check = near(image, predicted)
+            best = tracking.result()
         if best is not None:
-            # A coarse stage that checks a known pose (the crop stage) looks only there.
             goal_pose, _, _, k = self._goal
             pose = compose_motion(goal_pose, motion_from_warp(best[0], goal_pose[2], k['fx']))
-            check = near(image, pose)
             stats.update(inliers=best[1], rms_px=best[2], seconds=time.perf_counter() - t0)
             if not check.valid:
                 self._track = None
@@ -287,6 +298,11 @@ class PartAlignedEstimator:
         return Estimate(compose_motion(goal_pose, motion), True, estimate.confidence,
                         PART_FRAME, ALIGNED_SIGMA ** 2)
 
+    def _helper(self):
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='part_alignment')
+        return self._pool
+
     def _track_frame(self, image):
         """Tracking: the registration from the last two warps' motion continued, not bound
         to the CNN (which may go wild in a new light while the part's own edges are followed
@@ -296,7 +312,7 @@ class PartAlignedEstimator:
         warp = self._predicted_warp()
         pyramid = self._search_region(image, [points @ warp[:, :2].T + warp[:, 2]], k,
                                       TRACK_LEVELS)
-        best = self._best([(warp, pyramid, TRACK_SETTLE)], None)
+        best = self._best([(warp, pyramid, (TRACK_SETTLE, TRACK_SETTLED_PX))], None)
         if best is not None and best[1] < max(self.min_inliers,
                                               self._acquired_inliers - TRACK_INLIER_DROP):
             return None
@@ -323,7 +339,8 @@ class PartAlignedEstimator:
         # or base, a few % larger and offset, and from a start close enough the search at
         # full resolution stays on the part.
         fine = [pyramid[-1][:4] + (FINE_RADII,)]
-        tries = [(starts[0], pyramid, MAX_SETTLE)] + [(w, fine, FINE_SETTLE) for w in starts]
+        tries = [(starts[0], pyramid, (MAX_SETTLE, SETTLED_PX))] + [
+            (w, fine, (FINE_SETTLE, SETTLED_PX)) for w in starts]
         return self._best(tries, motion)
 
     def _predicted_warp(self):
@@ -335,13 +352,13 @@ class PartAlignedEstimator:
         return (last3 @ np.linalg.inv(before3) @ last3)[:2]
 
     def _best(self, tries, cnn_motion):
-        """Of the registrations of the goal's points ``tries`` ((start warp, pyramid, most
-        extra passes)), the one with the most inliers that agrees with the CNN's motion (if
+        """Of the registrations of the goal's points ``tries`` ((start warp, pyramid, (most
+        extra passes, settled px))), the one with the most inliers that agrees with the CNN's motion (if
         not None): (warp, inliers, rms px), or None."""
         goal_pose, points, normals, k = self._goal
         best = None
         for warp, pyramid, settle in tries:
-            result = register(points, normals, pyramid, warp, settle)
+            result = register(points, normals, pyramid, warp, *settle)
             if result is None or (best is not None and result[1] <= best[1]):
                 continue
             if cnn_motion is None or self._agrees(
