@@ -190,6 +190,12 @@ def test_bench_net_prints_json_figures(capsys):
     assert figures['train']['images_per_s'] > 0
 
 
+def test_bench_net_times_the_crop_preset_without_a_training_recipe(capsys):
+    assert cli.main(['bench-net', '--presets', 'crop', '--runs', '2', '--warmup', '1']) == 0
+    out = capsys.readouterr().out
+    assert '96x96' in out and 'not measured' in out
+
+
 def test_part_head_encodes_the_heading_on_the_circle_and_decodes_validity():
     ranges = {'x': (-0.07, 0.07), 'y': (-0.07, 0.07), 'z': (0.23, 0.42), 'rz': (-math.pi, math.pi)}
     stream = build_network('default', head='part').eval()

@@ -9,7 +9,8 @@ warm-up, per-image latency at batch 1 of
 
 as p50 / p99 over ``--runs`` runs (back to back, or ``--period-ms`` apart as a camera's
 frames come, with the CPU idle in between), and the training throughput (images/s) of the preset's
-recipe (``training.train_step``: preprocess, forward, backward, optimizer step).
+recipe (``training.train_step``: preprocess, forward, backward, optimizer step; not for the
+``crop`` preset, which ``cnn_ibvs train-crop`` trains, nor with ``--train-iters 0``).
 """
 import json
 import sys
@@ -51,7 +52,10 @@ def bench_preset(preset, device, runs=100, warmup=10, train_iters=5, seed=0, per
               'predict': time_calls(lambda: estimator.predict_one(camera_image), runs, warmup,
                                     period)}
 
-    recipe = RECIPES[preset]
+    recipe = RECIPES.get(preset)
+    if recipe is None or train_iters < 1:   # (the crop preset trains with `cnn_ibvs train-crop`)
+        result['train'] = None
+        return result
     batch = recipe['batch_size']
     width, height = network.input_size
     images = rng.integers(0, 256, (batch, height, width, 3), dtype=np.uint8)
@@ -78,7 +82,8 @@ def format_table(results, threads, period=0.0):
             ('net p50 / p99 (ms)', lambda r: _p50_p99(r['net'])),
             ('predict_one p50 / p99 (ms)', lambda r: _p50_p99(r['predict'])),
             ('train (images/s)', lambda r: f'{r["train"]["images_per_s"]:.1f} '
-                                           f'(batch {r["train"]["batch_size"]})')]
+                                           f'(batch {r["train"]["batch_size"]})'
+             if r['train'] else 'not measured')]
     width = 28
     spacing = f'calls {1e3 * period:g} ms apart' if period > 0 else 'calls back to back'
     lines = [f'batch-1 latency ({spacing}) and training throughput, {threads} torch thread(s)',
