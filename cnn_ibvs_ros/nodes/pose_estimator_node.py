@@ -12,7 +12,8 @@ estimate is invalid is refused.  ``~/clear_goal`` drops it and publishes an all-
 a restarted estimator never leaves an old goal in force.
 
 Threading: subscription callbacks only store the newest message; one worker thread decodes,
-runs torch and publishes.  A frame arriving while the worker is busy replaces the pending one
+runs torch and publishes (the fine stage registers a tracked frame on a helper thread of its own
+meanwhile, without torch).  A frame arriving while the worker is busy replaces the pending one
 (counted as skipped).  Goal images are estimated on the same worker, with ``predict_one``.
 """
 import math
