@@ -148,11 +148,10 @@ def register(points, normals, pyramid, warp, max_settle=MAX_SETTLE, settled_px=S
     edges were found to fit.  ``max_settle``: most extra passes at each level's last radius,
     until a pass moves no point by ``settled_px``."""
     warp = np.asarray(warp, np.float64).copy()
-    settled = None      # the last level's distances (px of the level) where its fit settled
     for factor, gx, gy, origin, radii in pyramid:
         pts = points / factor
         warp[:, 2] /= factor
-        settled = None
+        settled = None      # this level's distances (px of the level) once its fit settles
         # The last radius again until the fit settles (at most max_settle more passes).
         for radius in radii + (radii[-1],) * max_settle:
             d, moved, rot = _distances(pts, normals, gx, gy, origin, warp, radius)

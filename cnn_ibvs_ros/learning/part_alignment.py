@@ -256,7 +256,7 @@ class PartAlignedEstimator:
         tracked = (self._track is not None and self._goal is not None
                    and self._camera(image.shape) == self._goal[3])
         near = getattr(self.cnn, 'estimate_near', None)
-        best = check = None
+        best = None
         if tracked and near is not None:
             # A coarse stage that checks a known pose (the crop stage) looks only there: at
             # the predicted pose, while the registration runs beside it.
@@ -266,16 +266,15 @@ class PartAlignedEstimator:
             tracking = self._helper().submit(self._track_frame, image)
             check = near(image, predicted)
             best = tracking.result()
-        if best is not None:
-            goal_pose, _, _, k = self._goal
-            pose = compose_motion(goal_pose, motion_from_warp(best[0], goal_pose[2], k['fx']))
-            stats.update(inliers=best[1], rms_px=best[2], seconds=time.perf_counter() - t0)
-            if not check.valid:
-                self._track = None
-                return check
-            self._track = (self._track[1], best[0])
-            stats['aligned'] = True
-            return Estimate(pose, True, check.confidence, PART_FRAME, ALIGNED_SIGMA ** 2)
+            if best is not None:
+                pose = compose_motion(goal_pose, motion_from_warp(best[0], goal_pose[2], k['fx']))
+                stats.update(inliers=best[1], rms_px=best[2], seconds=time.perf_counter() - t0)
+                if not check.valid:
+                    self._track = None
+                    return check
+                self._track = (self._track[1], best[0])
+                stats['aligned'] = True
+                return Estimate(pose, True, check.confidence, PART_FRAME, ALIGNED_SIGMA ** 2)
         estimate = self.cnn.estimate(image)
         if not estimate.valid or self._goal is None or self._camera(image.shape) != self._goal[3]:
             self._track = None     # (another size than the goal's: no alignment)
@@ -353,8 +352,8 @@ class PartAlignedEstimator:
 
     def _best(self, tries, cnn_motion):
         """Of the registrations of the goal's points ``tries`` ((start warp, pyramid, (most
-        extra passes, settled px))), the one with the most inliers that agrees with the CNN's motion (if
-        not None): (warp, inliers, rms px), or None."""
+        extra passes, settled px))), the one with the most inliers that agrees with the CNN's
+        motion (if not None): (warp, inliers, rms px), or None."""
         goal_pose, points, normals, k = self._goal
         best = None
         for warp, pyramid, settle in tries:
