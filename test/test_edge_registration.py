@@ -6,7 +6,7 @@ import numpy as np
 
 from cnn_ibvs_ros.learning import edge_registration
 from cnn_ibvs_ros.learning.edge_registration import (CHAMFER_CAP, chamfer_starts, colour_gradients,
-                                                     edge_points, gradient_pyramid,
+                                                     edge_points, gradient_pyramid, on_edge,
                                                      orientation_distances, register)
 
 SIZE = (200, 240)    # h, w
@@ -35,6 +35,22 @@ def test_edge_points_lie_on_the_edges_with_their_normals():
     assert on_top.sum() > 10 and np.all(np.abs(np.abs(normals[on_top, 1]) - 1.0) < 0.05)
     nothing = edge_points(np.full(SIZE + (3,), 90, np.uint8), np.full(SIZE, 255, np.uint8))
     assert len(nothing[0]) == 0
+
+
+def test_on_edge_tells_points_on_an_edge_from_points_beside_it():
+    """The top edge of the pattern (y = 59.5) seen by points on it, 0.6 px and 2 px off it
+    (normals along y), at full resolution and on a cropped level: within 1 px counts."""
+    level = gradient_pyramid(pattern(), origin=(0.0, 0.0), levels=((1, (1.5,)),))[0]
+    x = np.arange(100.0, 160.0, 3.0)
+    normals = np.tile([0.0, 1.0], (len(x), 1))
+    for dy, expected in ((0.0, True), (0.6, True), (-0.6, True), (2.0, False), (-2.0, False)):
+        points = np.stack([x, np.full_like(x, 59.5 + dy)], axis=1)
+        assert np.all(on_edge(points, normals, level) == expected), dy
+    crop = gradient_pyramid(pattern()[40:120, 60:200], origin=(60.0, 40.0), levels=((1, (1.5,)),))
+    points = np.stack([x, np.full_like(x, 59.5)], axis=1)
+    assert np.all(on_edge(points, normals, crop[0]))
+    inside = points[x >= 120] + [0.0, 30.0]                 # (the part's flat colour)
+    assert not np.any(on_edge(inside, normals[:len(inside)], crop[0]))
 
 
 def test_a_known_similarity_is_recovered_whatever_the_contrast():

@@ -143,15 +143,49 @@ def test_the_cnn_decides_validity_and_disagreement_keeps_its_estimate(renders):
     far = cur_true + [0.012, 0.0, 0.0, 0.0]
     cnn.poses = [(goal_true, True), (far, True), (cur_true, False), (GOAL * 2, False)]
     estimator.estimate_goal(goal_img)
-    estimate = estimator.estimate(cur_img)          # alignment disagrees: the CNN's pose
-    assert not estimator.last_stats['aligned']
+    estimate = estimator.estimate(cur_img)          # alignment disagrees: the CNN's pose,
+    assert not estimator.last_stats['aligned']      # where the part's outline does not fit
     np.testing.assert_array_equal(estimate.pose, far)
+    assert not estimate.valid and "outline does not fit" in estimate.reason
     estimate = estimator.estimate(cur_img)          # invalid: passed on, not aligned
     assert not estimate.valid and estimate.reason == 'part not in view'
     assert not estimator.last_stats['aligned']
     goal_before = estimator._goal
     assert not estimator.estimate_goal(cur_img).valid   # a refused goal keeps the old one
     assert estimator._goal is goal_before and not estimator.last_stats['goal_outline']
+
+
+def test_an_estimate_the_part_outline_does_not_fit_goes_out_invalid(renders, monkeypatch):
+    """Every valid estimate is checked against the part's model: at a pose a quarter turn or
+    49 mm off (a CNN gone wild in a new light) the outline misses the part's edges, and at
+    the pose half a turn off it fits (the body's rectangle), but worse than turned back."""
+    (goal_img, cur_img), (goal_true, cur_true) = renders
+    cnn = StubCNN()
+    estimator = PartAlignedEstimator(cnn)           # no goal: the CNN's poses, checked
+    wrong = {'a quarter turn': cur_true + [0.0, 0.0, 0.0, math.pi / 2],
+             '49 mm in z': cur_true + [0.0, 0.0, 0.049, 0.0],
+             '10 mm in x and y': cur_true + [0.01, 0.01, 0.0, 0.0],
+             'half a turn': part_turned(cur_true)}
+    cnn.poses = [(cur_true, True)] + [(pose, True) for pose in wrong.values()]
+    assert estimator.estimate(cur_img).valid
+    assert estimator.last_stats['pose_outline'] > 0.95
+    for name, pose in wrong.items():
+        estimate = estimator.estimate(cur_img)
+        assert not estimate.valid, name
+        assert "outline does not fit" in estimate.reason, (name, estimate.reason)
+        np.testing.assert_array_equal(estimate.pose, pose)
+    assert 'turned end for end' in estimate.reason      # (the half turn's: it fits 80 %)
+    assert estimator.last_stats['pose_outline'] > 0.65
+    # A tracked frame refused by the check ends the lock, and is not counted as aligned.
+    cnn.poses = [(goal_true, True), (cur_true, True), (cur_true, True)]
+    estimator.estimate_goal(goal_img)
+    assert estimator.estimate(cur_img).valid and estimator._track is not None
+    monkeypatch.setattr(part_alignment, 'on_edge', lambda points, *_: np.zeros(len(points), bool))
+    estimate = estimator.estimate(cur_img)      # (as if the frame had no edge at the outline)
+    assert not estimate.valid and estimator._track is None
+    assert not estimator.last_stats['aligned']
+    with pytest.raises(ValueError, match='min_pose_outline'):
+        PartAlignedEstimator(cnn, min_pose_outline=1.0)
 
 
 def test_a_track_outlives_a_wild_cnn_but_not_an_invalid_one(renders, monkeypatch):

@@ -72,11 +72,13 @@ def test_collect_train_evaluate(tmp_path, capsys):
 
     # The fine stage's outline fit at full resolution (its own figures beside the CNN's).
     assert cli.main(['evaluate', '--model', str(model), '--samples', '4', '--seed', '77',
-                     '--workers', '1', '--device', 'cpu', '--no-plot', '--garbage', '0',
+                     '--workers', '1', '--device', 'cpu', '--no-plot', '--garbage', '2',
                      '--method', 'cnn_aligned', '--json']) == 0
     report = json.loads(capsys.readouterr().out)
     assert report['method'] == 'cnn_aligned' and set(report['stats']) == {'x', 'y', 'z', 'rz'}
     assert 0 <= report['refined']['images'] <= report['refined']['of'] <= 4
+    assert report['validity']['garbage_frames'] == 2     # (the outline check on them too)
+    assert 0 <= report['accepted']['images'] <= report['accepted']['of'] == report['refined']['of']
     assert report['crop_model'].endswith('crop.pt')      # from the shipped crop stage's pose
 
     # The CNN with its crop stage, one image at a time, garbage frames included.
@@ -92,6 +94,7 @@ def test_collect_train_evaluate(tmp_path, capsys):
                      '--no-plot', '--device', 'cpu']) == 0
     captured = capsys.readouterr()
     assert 'paper MAE' in captured.out and '3.72' in captured.out
+    assert 'valid estimates on' in captured.out
     assert 'training dataset' in captured.err
 
 

@@ -127,6 +127,16 @@ def _distances(points, normals, gx, gy, origin, warp, radius):
     return _peak(strength, offsets)[0], moved, rot
 
 
+def on_edge(points, normals, level, radius=1.5):
+    """Whether each of ``points`` (with unit ``normals``) has an edge within INLIER_PX along
+    its normal (searched over ``radius`` px) on ``level`` (one of :func:`gradient_pyramid`'s)."""
+    factor, gx, gy, origin, _ = level
+    identity = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    d = _distances(np.asarray(points) / factor, normals, gx, gy, origin, identity,
+                   radius / factor)[0] * factor
+    return np.abs(np.nan_to_num(d, nan=np.inf)) <= INLIER_PX
+
+
 def gradient_pyramid(image, origin, levels=LEVELS):
     """Per level, coarse to fine: (factor, gx, gy, origin, radii) of ``image`` (whose pixel
     (0, 0) is ``origin`` in the points' frame) reduced ``factor`` times (a power of 2)."""

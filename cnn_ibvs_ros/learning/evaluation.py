@@ -16,7 +16,10 @@ runs it.  ``--method cnn_aligned`` scores the shipped estimator's fine stage on 
 part's outline fitted to each full-resolution image from the coarse pose (the crop stage's, or
 the CNN's with ``--crop-model none``), as it refines the goal image
 (:meth:`~cnn_ibvs_ros.learning.part_alignment.PartAlignedEstimator.estimate_goal`); where it
-does not fit, the coarse pose counts.  Validity is the coarse stage's either way.
+does not fit, the coarse pose counts.  Validity is the coarse stage's, and with
+``cnn_aligned`` also the fine stage's outline check of the pose
+(:meth:`~cnn_ibvs_ros.learning.part_alignment.PartAlignedEstimator.checked`), as in the loop;
+the figures over the images whose estimate is valid are printed beside those over all.
 """
 import json
 import sys
@@ -109,17 +112,20 @@ def predict_one_by_one(estimator, images, progress=True):
 
 
 def predict_aligned(estimator, images, progress=True):
-    """((N, 4) poses, (N,) refined) of the fine stage's goal refinement of a sequence of N
-    full-resolution images (the coarse ``estimator``'s pose where the part's outline does not
-    fit: refined False)."""
+    """((N, 4) poses, (N,) refined, (N,) valid) of the fine stage's goal refinement of a
+    sequence of N full-resolution images (the coarse ``estimator``'s pose where the part's
+    outline does not fit: refined False); valid where the coarse stage and the outline check
+    accept the pose."""
     from tqdm import tqdm
     aligned = PartAlignedEstimator(estimator)
-    poses, refined = np.empty((len(images), 4)), np.zeros(len(images), bool)
+    poses, refined, valid = np.empty((len(images), 4)), np.zeros(len(images), bool), \
+        np.zeros(len(images), bool)
     for i, image in enumerate(tqdm(images, desc='fine stage', unit='img',
                                    disable=not progress)):
-        poses[i] = aligned.estimate_goal(image).pose
+        estimate = aligned.checked(image, aligned.estimate_goal(image))
+        poses[i], valid[i] = estimate.pose, estimate.valid
         refined[i] = aligned.last_stats['goal_outline']
-    return poses, refined
+    return poses, refined, valid
 
 
 def heldout_spec(metadata, seed, samples, randomize=None, config=None, variant='eval'):
@@ -263,10 +269,10 @@ def evaluate(args, progress=True):
         predicted, validity = predict_in_batches(
             estimator, resize_images(images, estimator.input_size) if aligned else images)
     refined = None
-    if args.method == 'cnn_aligned':
-        # (views, not images[valid]: that would copy every full-resolution image once more)
-        predicted[valid], refined = predict_aligned(
-            coarse, [images[i] for i in np.flatnonzero(valid)], progress)
+    if args.method == 'cnn_aligned':     # (every image: the outline check decides validity too)
+        predicted, refined, checked = predict_aligned(coarse, images, progress)
+        validity = np.where(checked, validity, 0.0)
+        refined = refined[valid]
     stats = error_stats(predicted[valid], poses[valid])
     checks = validity_stats(validity, valid, estimator.min_confidence)
     if args.garbage:
@@ -275,6 +281,8 @@ def evaluate(args, progress=True):
                                                  np.random.default_rng(args.seed))
         junk_validity = (predict_one_by_one(coarse, junk, False)[1] if coarse is not estimator
                          else predict_in_batches(estimator, junk)[1])
+        if args.method == 'cnn_aligned':
+            junk_validity = np.where(predict_aligned(coarse, junk, False)[2], junk_validity, 0.0)
         checks['garbage_false_accept'] = float(np.mean(junk_validity >= estimator.min_confidence))
         checks['garbage_frames'] = int(args.garbage)
     model_path = Path(info['path'])
@@ -292,6 +300,10 @@ def evaluate(args, progress=True):
               'input_size': list(estimator.input_size), 'frame': estimator.reference_frame,
               'source': source, 'stats': stats, 'validity': checks,
               'units': UNITS, 'paper_mae': PAPER_MAE, 'plot': plot}
+    accepted = validity[valid] >= estimator.min_confidence
+    result['accepted'] = {'images': int(accepted.sum()), 'of': int(valid.sum()),
+                          'stats': (error_stats(predicted[valid][accepted], poses[valid][accepted])
+                                    if accepted.any() else None)}
     if refined is not None:     # the images the outline fitted on, and the figures there
         result['refined'] = {'images': int(refined.sum()), 'of': int(valid.sum()),
                              'stats': (error_stats(predicted[valid][refined],
@@ -316,6 +328,10 @@ def run(args):
     print(f'model {result["model"]} (preset {result["preset"]}, input {width}x{height}, '
           f'method {result["method"]}): {source["samples"]} images, {where}')
     print(format_table(result['stats']))
+    accepted = result['accepted']
+    print(f'valid estimates on {accepted["images"]} of {accepted["of"]} images with the part in '
+          f'view' + (f'; on those: {format_mae(accepted["stats"])} (MAE)'
+                     if accepted['stats'] else ''))
     refined = result.get('refined')
     if refined:
         print(f'the outline fitted on {refined["images"]} of {refined["of"]} images'

@@ -34,7 +34,15 @@ new light or colour changes little; :mod:`~cnn_ibvs_ros.learning.edge_registrati
 An alignment counts only when at least ``min_inliers`` of the goal's points lie on an edge
 (within 1 px); otherwise the CNN's estimate goes out unchanged.  The coarse stage's validity
 decides validity either way: an invalid frame goes out invalid and ends the lock.
+
+Last, every estimate that would go out valid is verified against the part's model: its
+outline, projected at the estimated pose, must lie on the frame's edges (``min_pose_outline``
+of its points within 1 px of one).  A new light can send the CNN wild and the registration
+with it, onto the part turned half or a quarter turn or onto a scale 16 % off, where the
+goal's points still find edges enough; the part's outline does not (it fits at the truth).
+Such a frame goes out invalid, saying why, and ends the lock: the arm does not move on it.
 """
+import dataclasses
 import math
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -47,7 +55,8 @@ from cnn_ibvs_ros.core.pose import wrap_angle
 from cnn_ibvs_ros.learning.classical import default_intrinsics, fit_similarity, scale_intrinsics
 from cnn_ibvs_ros.learning.edge_registration import (
     LEVELS, MAX_SETTLE, SETTLED_PX, TRACK_LEVELS, TRACK_SETTLE, TRACK_SETTLED_PX,
-    chamfer_starts, edge_points, gradient_pyramid, orientation_distances, register)
+    chamfer_starts, edge_points, gradient_pyramid, on_edge,
+    orientation_distances, register)
 from cnn_ibvs_ros.learning.geometric_augment import project_part_points
 from cnn_ibvs_ros.simulation.sim import (
     BLOCK_HEIGHT, PART_OUTLINE, PART_OUTLINE_HEIGHTS, PART_OUTLINE_Z)
@@ -71,6 +80,10 @@ def _sample_outline(corners, heights, spacing):
 
 # The part's outline, sampled once: the goal's and each frame's outline fit project it.
 _OUTLINE_POINTS, _OUTLINE_NORMALS = _sample_outline(PART_OUTLINE, PART_OUTLINE_HEIGHTS, 0.0005)
+# The outline check of every valid estimate (PartAlignedEstimator.checked): every this many
+# of the outline's points (~1.5 mm apart), and the most by which the outline turned end for end
+# may fit better than the estimate's.
+CHECK_EVERY, TURNED_MARGIN = 3, 0.05
 # Expected error of an aligned estimate (m, m, m, rad): its published variances.
 ALIGNED_SIGMA = np.array([0.3e-3, 0.3e-3, 1.0e-3, math.radians(0.2)])
 # Largest drop of the inlier fraction from the last acquisition that a tracked frame may show
@@ -157,18 +170,26 @@ class PartAlignedEstimator:
         in rz); a tracked one is not compared.
     pad_px: margin (px) around the fitted outline where the goal's edge points are taken.
     min_points: fewest goal edge points to align with (fewer: the CNN alone).
+    min_pose_outline: least fraction (0..1; 0 = no check) of the part's outline, projected at
+        a valid estimate's pose, within 1 px of an edge of the frame; below it the estimate
+        goes out invalid.  Along approaches in the scenarios' scenes (seed 17), estimates
+        within 3 mm / 3 deg of the truth had >= 0.74 in sensor noise, >= 0.86 among
+        distractors, all but 3 of 2667 >= 0.7 under new lights; the ones a half or a quarter
+        turn or 10-50 mm off, 0.35-0.64.
     Every other attribute (``device``, ``input_size``, ``min_confidence``...) is the CNN's.
     """
 
     def __init__(self, cnn, intrinsics=None, min_inliers=0.5, min_outline_inliers=0.9,
                  max_correction=(0.02, 0.02, 0.06, math.radians(15.0)), pad_px=3,
-                 min_points=30):
+                 min_points=30, min_pose_outline=0.65):
         if cnn.reference_frame != PART_FRAME:
             raise ValueError(f"part alignment needs a part-relative model (frame '{PART_FRAME}'),"
                              f" got frame '{cnn.reference_frame}'")
         for name, value in (('min_inliers', min_inliers), ('min_outline_inliers', min_outline_inliers)):
             if not 0.0 < value < 1.0:
                 raise ValueError(f'{name} must be in (0, 1), got {value}')
+        if not 0.0 <= min_pose_outline < 1.0:
+            raise ValueError(f'min_pose_outline must be in [0, 1), got {min_pose_outline}')
         self.cnn = cnn
         self.intrinsics = dict(intrinsics) if intrinsics is not None else default_intrinsics()
         self.min_inliers = float(min_inliers)
@@ -176,6 +197,7 @@ class PartAlignedEstimator:
         self.max_correction = np.asarray(max_correction, float)
         self.pad_px = int(pad_px)
         self.min_points = int(min_points)
+        self.min_pose_outline = float(min_pose_outline)
         self._goal = None       # (CNN goal pose, edge points and normals (centred px), intrinsics)
         self._track = None      # the last two accepted warps (centred px; the first may be None)
         self._acquired_inliers = 0.0    # the inlier fraction of the last acquisition
@@ -195,11 +217,12 @@ class PartAlignedEstimator:
         return k if (w, h) == (k['width'], k['height']) else scale_intrinsics(k, w, h)
 
     @staticmethod
-    def _outline(pose, k):
-        """The part's outline seen from ``pose``: its points (every ~0.5 mm) and their
-        outward normals, centred pixels."""
+    def _outline(pose, k, every=1):
+        """The part's outline seen from ``pose``: its points (every ~0.5 mm, or every
+        ``every``-th of those) and their outward normals, centred pixels."""
+        points, normals = _OUTLINE_POINTS[::every], _OUTLINE_NORMALS[::every]
         uv, tip = (project_part_points(p, np.asarray(pose)[None], k)[0]
-                   for p in (_OUTLINE_POINTS, _OUTLINE_POINTS + 0.001 * _OUTLINE_NORMALS))
+                   for p in (points, points + 0.001 * normals))
         normals = tip - uv
         centre = np.array([k['cx'], k['cy']])
         return uv - centre, normals / np.linalg.norm(normals, axis=1, keepdims=True)
@@ -250,8 +273,46 @@ class PartAlignedEstimator:
         return compose_motion(pose, motion), outline @ warp[:, :2].T + warp[:, 2], fit[1]
 
     def estimate(self, image):
-        """The CNN's estimate, refined by alignment when one counts (``last_stats`` says)."""
+        """The CNN's estimate, refined by alignment when one counts (``last_stats`` says),
+        invalid where the part's outline does not fit the frame at its pose."""
         t0 = time.perf_counter()
+        estimate = self.checked(image, *self._estimate(image))
+        self.last_stats['seconds'] = time.perf_counter() - t0
+        return estimate
+
+    def _outline_fits(self, image, pose):
+        """(fraction of the part's outline seen from ``pose`` within 1 px of an edge of
+        ``image``, the same for the part turned end for end)."""
+        k = self._camera(image.shape)
+        outline, normals = self._outline(pose, k, CHECK_EVERY)
+        turned, turned_normals = self._outline(part_turned(pose), k, CHECK_EVERY)
+        hits = on_edge(np.vstack([outline, turned]), np.vstack([normals, turned_normals]),
+                       self._search_region(image, [outline], k, TRACK_LEVELS)[0])
+        return float(hits[:len(outline)].mean()), float(hits[len(outline):].mean())
+
+    def checked(self, image, estimate, fits=None):
+        """``estimate`` of ``image``, or the same marked invalid (the lock ended) where it is
+        valid but the part's outline at its pose has fewer than ``min_pose_outline`` of its
+        points on an edge, or fits worse than the part turned end for end does (the pose half
+        a turn off: most of the outline is the body's rectangle, which fits either way, so
+        only the comparison tells).  ``fits``: :meth:`_outline_fits`, if measured already."""
+        if not estimate.valid or not self.min_pose_outline:
+            return estimate
+        fraction, turned = fits or self._outline_fits(image, estimate.pose)
+        self.last_stats.update(pose_outline=fraction, turned_outline=turned)
+        if fraction >= self.min_pose_outline and fraction >= turned - TURNED_MARGIN:
+            return estimate
+        self._track = None
+        self.last_stats['aligned'] = False
+        why = (f'below {self.min_pose_outline:.0%}' if fraction < self.min_pose_outline else
+               f'{turned:.0%} of it turned end for end')
+        return dataclasses.replace(estimate, valid=False, reason=(
+            f"the part's outline does not fit the image at the estimated pose ({fraction:.0%} "
+            f"of it on an edge, {why})"))
+
+    def _estimate(self, image):
+        """:meth:`estimate` before the outline check: (estimate, its outline fits where the
+        helper thread measured them, else None)."""
         stats = self.last_stats = {'aligned': False, 'inliers': 0.0}
         tracked = (self._track is not None and self._goal is not None
                    and self._camera(image.shape) == self._goal[3])
@@ -263,22 +324,22 @@ class PartAlignedEstimator:
             goal_pose, _, _, k = self._goal
             predicted = compose_motion(goal_pose, motion_from_warp(
                 self._predicted_warp(), goal_pose[2], k['fx']))
-            tracking = self._helper().submit(self._track_frame, image)
+            tracking = self._helper().submit(self._track_and_fit, image)
             check = near(image, predicted)
-            best = tracking.result()
+            best, pose, fits = tracking.result()
             if best is not None:
-                pose = compose_motion(goal_pose, motion_from_warp(best[0], goal_pose[2], k['fx']))
-                stats.update(inliers=best[1], rms_px=best[2], seconds=time.perf_counter() - t0)
+                stats.update(inliers=best[1], rms_px=best[2])
                 if not check.valid:
                     self._track = None
-                    return check
+                    return check, None
                 self._track = (self._track[1], best[0])
                 stats['aligned'] = True
-                return Estimate(pose, True, check.confidence, PART_FRAME, ALIGNED_SIGMA ** 2)
+                return (Estimate(pose, True, check.confidence, PART_FRAME, ALIGNED_SIGMA ** 2),
+                        fits)
         estimate = self.cnn.estimate(image)
         if not estimate.valid or self._goal is None or self._camera(image.shape) != self._goal[3]:
             self._track = None     # (another size than the goal's: no alignment)
-            return estimate
+            return estimate, None
         goal_pose, points, normals, k = self._goal
         if tracked and near is None:
             best = self._track_frame(image)
@@ -289,18 +350,27 @@ class PartAlignedEstimator:
             stats.update(inliers=best[1], rms_px=best[2])
         if best is None or best[1] < self.min_inliers:
             self._track = None
-            stats['seconds'] = time.perf_counter() - t0
-            return estimate
+            return estimate, None
         self._track = (self._track[1] if self._track else None, best[0])
-        stats.update(aligned=True, seconds=time.perf_counter() - t0)
+        stats['aligned'] = True
         motion = motion_from_warp(best[0], goal_pose[2], k['fx'])
         return Estimate(compose_motion(goal_pose, motion), True, estimate.confidence,
-                        PART_FRAME, ALIGNED_SIGMA ** 2)
+                        PART_FRAME, ALIGNED_SIGMA ** 2), None
 
     def _helper(self):
         if self._pool is None:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='part_alignment')
         return self._pool
+
+    def _track_and_fit(self, image):
+        """On the helper thread: :meth:`_track_frame`, the pose it gives and that pose's
+        outline fits (None, None, None where it lost the track; no fits with the check off)."""
+        best = self._track_frame(image)
+        if best is None:
+            return None, None, None
+        goal_pose, _, _, k = self._goal
+        pose = compose_motion(goal_pose, motion_from_warp(best[0], goal_pose[2], k['fx']))
+        return best, pose, self._outline_fits(image, pose) if self.min_pose_outline else None
 
     def _track_frame(self, image):
         """Tracking: the registration from the last two warps' motion continued, not bound
