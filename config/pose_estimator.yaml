@@ -17,6 +17,9 @@
                             # scheduling); without permission (docs/safety.md) a warning, normal scheduling
     goal_image_path: ''     # PNG/JPEG used as the goal image; '' = no goal until one is given
     min_confidence: 0.5     # estimates whose part-in-view confidence is below this are invalid
+    min_pose_outline: 0.65  # method cnn_aligned: invalid where less of the part's outline, projected at
+                            # the estimated pose, lies within 1 px of an image edge (or the part turned
+                            # end for end fits better); 0 = no check (docs/learning.md)
     method: cnn_aligned     # cnn (the network alone; the node's default, any model) | cnn_aligned
                             # (the network refined by edge registration; part-relative models,
                             # as the shipped one) | orb (classical baseline: ORB + RANSAC vs the goal image)

@@ -281,6 +281,28 @@ def test_a_lost_track_is_acquired_again(renders):
     assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
 
 
+def test_a_lost_track_is_found_again_where_it_was_checked_last_whatever_the_cnn_says(renders):
+    """The lock lost while the CNN is wild (a new light: beyond max_correction, and its own
+    pose refused by the outline check): acquired again from the last warp that passed the
+    check, the arm's last view of the part, not bound to the CNN."""
+    (goal_img, cur_img), (goal_true, cur_true) = renders
+    cnn = StubCNN()
+    estimator = PartAlignedEstimator(cnn)
+    wild = cur_true + [0.015, -0.01, 0.05, math.radians(25.0)]
+    cnn.poses = [(goal_true, True), (cur_true, True), (wild, True), (wild, True)]
+    goal = estimator.estimate_goal(goal_img)
+    assert estimator.estimate(cur_img).valid and estimator._last_good is not None
+    estimator._track = None                          # the lock lost
+    estimate = estimator.estimate(cur_img)
+    assert estimate.valid and estimator.last_stats['aligned']
+    error = _motion_error(estimate, goal, cur_true, goal_true)
+    assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
+    estimator._track, estimator.min_pose_outline = None, 0.0   # without the check: the CNN's
+    estimate = estimator.estimate(cur_img)
+    assert not estimator.last_stats['aligned']
+    np.testing.assert_array_equal(estimate.pose, wild)
+
+
 def test_a_base_frame_model_is_refused():
     cnn = StubCNN()
     cnn.reference_frame = 'base_link'

@@ -465,7 +465,7 @@ def test_cnn_aligned_needs_a_part_relative_model(make_harness, sure_model_path):
     assert h.trigger('capture_goal').success
     msg = h.estimate_for(rgb_to_image_msg(CURRENT, stamp(2)))
     assert msg.header.frame_id == 'part'
-    assert pose_cov_stamped_to_estimate(msg)[1]             # valid, as the CNN says
+    assert not pose_cov_stamped_to_estimate(msg)[1]    # the part's outline misses the pattern
     assert h.node.frame_counts['aligned'] == 0   # too small a pattern to hold the part
     # a render where the (constant) CNN pose puts the part, as goal and current: it aligns
     from cnn_ibvs_ros.simulation.sim import MH5Sim, pose_from_part_relative
@@ -479,3 +479,10 @@ def test_cnn_aligned_needs_a_part_relative_model(make_harness, sure_model_path):
     variances = pose_cov_stamped_to_estimate(msg)[2]
     assert np.allclose(variances, ALIGNED_SIGMA ** 2)       # the fine stage's estimate went out
     assert h.node.frame_counts['aligned'] >= 1              # and is counted by the time it did
+    with pytest.raises(ValueError, match=r'min_pose_outline=1.0: must be in \[0, 1\)'):
+        make_harness(model=sure_model_path, method='cnn_aligned', min_pose_outline=1.0)
+    h = make_harness(model=sure_model_path, method='cnn_aligned', min_pose_outline=0.0)
+    h.estimate_for(rgb_to_image_msg(GOAL, stamp(1)))
+    assert h.trigger('capture_goal').success
+    msg = h.estimate_for(rgb_to_image_msg(CURRENT, stamp(2)))
+    assert pose_cov_stamped_to_estimate(msg)[1]             # no check: valid, as the CNN says

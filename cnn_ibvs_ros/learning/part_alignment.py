@@ -20,7 +20,9 @@ new light or colour changes little; :mod:`~cnn_ibvs_ros.learning.edge_registrati
   search around that motion; the first start searched coarse to fine, every start at full
   resolution alone (a wide search can lock onto the part's shadow or base, a few % larger);
   the registration with the most of the goal's points on an edge wins, if it agrees with the
-  CNN within ``max_correction`` (what the CNN's own errors can explain).
+  CNN within ``max_correction`` (what the CNN's own errors can explain) and passes the outline
+  check below.  Also from the last warp that passed the check, not bound to the CNN: where
+  the lock was lost while the CNN went wild, the part is still near where it was last seen.
 - Tracking (locked): from the last two warps' motion continued, at full resolution only and
   in a few passes (a third of the acquisition's cost), and no longer bound to the CNN, which
   may go wild in a new light while the part's edges are still followed; the lock holds while
@@ -172,10 +174,11 @@ class PartAlignedEstimator:
     min_points: fewest goal edge points to align with (fewer: the CNN alone).
     min_pose_outline: least fraction (0..1; 0 = no check) of the part's outline, projected at
         a valid estimate's pose, within 1 px of an edge of the frame; below it the estimate
-        goes out invalid.  Along approaches in the scenarios' scenes (seed 17), estimates
-        within 3 mm / 3 deg of the truth had >= 0.74 in sensor noise, >= 0.86 among
-        distractors, all but 3 of 2667 >= 0.7 under new lights; the ones a half or a quarter
-        turn or 10-50 mm off, 0.35-0.64.
+        goes out invalid.  Along approaches in the scenarios' scenes (seed 17, 50 each),
+        estimates within 3 mm / 3 deg of the truth had >= 0.84 in the nominal scene and with
+        the part moved, >= 0.74 in sensor noise, >= 0.86 among distractors, and under new
+        lights 1 of 2603 had less than 0.65; of those 10 mm / 10 deg or more off, 13 of 15 had
+        0.35-0.64 (the other two were 10 mm off in z, which the outline hardly sees).
     Every other attribute (``device``, ``input_size``, ``min_confidence``...) is the CNN's.
     """
 
@@ -201,6 +204,7 @@ class PartAlignedEstimator:
         self._goal = None       # (CNN goal pose, edge points and normals (centred px), intrinsics)
         self._track = None      # the last two accepted warps (centred px; the first may be None)
         self._acquired_inliers = 0.0    # the inlier fraction of the last acquisition
+        self._last_good = None  # the warp of the last aligned estimate that passed the check
         self._pool = None       # the thread that registers a tracked frame beside the check
         self.last_stats = {}
 
@@ -236,7 +240,7 @@ class PartAlignedEstimator:
         self.last_stats = {'goal_outline': False}     # (True: the goal refined, points taken)
         if not estimate.valid:
             return estimate
-        self._goal = self._track = None
+        self._goal = self._track = self._last_good = None
         k = self._camera(image.shape)
         # From the CNN's pose and from the part turned end for end (the CNN's flips): the
         # outline with more of its points on an edge (the chamfer corner and the step tell).
@@ -277,6 +281,8 @@ class PartAlignedEstimator:
         invalid where the part's outline does not fit the frame at its pose."""
         t0 = time.perf_counter()
         estimate = self.checked(image, *self._estimate(image))
+        if self.last_stats['aligned']:          # (valid, aligned, checked)
+            self._last_good = self._track[1]
         self.last_stats['seconds'] = time.perf_counter() - t0
         return estimate
 
@@ -298,9 +304,10 @@ class PartAlignedEstimator:
         only the comparison tells).  ``fits``: :meth:`_outline_fits`, if measured already."""
         if not estimate.valid or not self.min_pose_outline:
             return estimate
-        fraction, turned = fits or self._outline_fits(image, estimate.pose)
+        fits = fits or self._outline_fits(image, estimate.pose)
+        fraction, turned = fits
         self.last_stats.update(pose_outline=fraction, turned_outline=turned)
-        if fraction >= self.min_pose_outline and fraction >= turned - TURNED_MARGIN:
+        if self._fit_holds(fits):
             return estimate
         self._track = None
         self.last_stats['aligned'] = False
@@ -309,6 +316,11 @@ class PartAlignedEstimator:
         return dataclasses.replace(estimate, valid=False, reason=(
             f"the part's outline does not fit the image at the estimated pose ({fraction:.0%} "
             f"of it on an edge, {why})"))
+
+    def _fit_holds(self, fits):
+        """Whether outline ``fits`` (:meth:`_outline_fits`) pass the check."""
+        fraction, turned = fits
+        return fraction >= self.min_pose_outline and fraction >= turned - TURNED_MARGIN
 
     def _estimate(self, image):
         """:meth:`estimate` before the outline check: (estimate, its outline fits where the
@@ -355,7 +367,7 @@ class PartAlignedEstimator:
         stats['aligned'] = True
         motion = motion_from_warp(best[0], goal_pose[2], k['fx'])
         return Estimate(compose_motion(goal_pose, motion), True, estimate.confidence,
-                        PART_FRAME, ALIGNED_SIGMA ** 2), None
+                        PART_FRAME, ALIGNED_SIGMA ** 2), best[3]
 
     def _helper(self):
         if self._pool is None:
@@ -381,7 +393,7 @@ class PartAlignedEstimator:
         warp = self._predicted_warp()
         pyramid = self._search_region(image, [points @ warp[:, :2].T + warp[:, 2]], k,
                                       TRACK_LEVELS)
-        best = self._best([(warp, pyramid, (TRACK_SETTLE, TRACK_SETTLED_PX))], None)
+        best = self._best([(warp, pyramid, (TRACK_SETTLE, TRACK_SETTLED_PX), None)])
         if best is not None and best[1] < max(self.min_inliers,
                                               self._acquired_inliers - TRACK_INLIER_DROP):
             return None
@@ -391,15 +403,20 @@ class PartAlignedEstimator:
         """Acquiring (or the track lost): the alignment with the most inliers that agrees
         with the CNN, from where the part's outline fits from the CNN's pose (a start only:
         the goal's points must still fit after it, so min_inliers will do), from the CNN's
-        motion, and from the chamfer search's best starts around it."""
+        motion, and from the chamfer search's best starts around it; with the outline check
+        on, also from the last warp that passed it, not bound to the CNN (a CNN gone wild
+        while the arm stood still), and the one with the most inliers that passes the check
+        wins."""
         goal_pose, points, normals, k = self._goal
         motion = relative_motion(cnn_pose, goal_pose)
         fit = self._fit_outline(image, cnn_pose, k, self.min_inliers)
         starts = [] if fit is None else [
             warp_from_motion(relative_motion(fit[0], goal_pose), goal_pose[2], k['fx'])]
         starts.append(warp_from_motion(motion, goal_pose[2], k['fx']))
-        pyramid = self._search_region(image, [points @ w[:, :2].T + w[:, 2] for w in starts],
-                                      k, LEVELS, SEARCH_MARGIN)
+        last = [self._last_good] if self._last_good is not None and self.min_pose_outline else []
+        pyramid = self._search_region(
+            image, [points @ w[:, :2].T + w[:, 2] for w in starts + last], k, LEVELS,
+            SEARCH_MARGIN)
         factor, gx, gy, origin, _ = pyramid[0]
         starts += chamfer_starts(points, normals, orientation_distances(gx, gy), factor, origin,
                                  starts[-1], *SEARCH_GRID)
@@ -408,9 +425,10 @@ class PartAlignedEstimator:
         # or base, a few % larger and offset, and from a start close enough the search at
         # full resolution stays on the part.
         fine = [pyramid[-1][:4] + (FINE_RADII,)]
-        tries = [(starts[0], pyramid, (MAX_SETTLE, SETTLED_PX))] + [
-            (w, fine, (FINE_SETTLE, SETTLED_PX)) for w in starts]
-        return self._best(tries, motion)
+        tries = [(starts[0], pyramid, (MAX_SETTLE, SETTLED_PX), motion)] + [
+            (w, fine, (FINE_SETTLE, SETTLED_PX), motion) for w in starts] + [
+            (w, fine, (FINE_SETTLE, SETTLED_PX), None) for w in last]
+        return self._best(tries, image if self.min_pose_outline else None)
 
     def _predicted_warp(self):
         """The next frame's warp while tracking: the last one moved as from the one before."""
@@ -420,20 +438,29 @@ class PartAlignedEstimator:
         last3, before3 = (np.vstack([w, [0.0, 0.0, 1.0]]) for w in (last, before))
         return (last3 @ np.linalg.inv(before3) @ last3)[:2]
 
-    def _best(self, tries, cnn_motion):
+    def _best(self, tries, image=None):
         """Of the registrations of the goal's points ``tries`` ((start warp, pyramid, (most
-        extra passes, settled px))), the one with the most inliers that agrees with the CNN's
-        motion (if not None): (warp, inliers, rms px), or None."""
+        extra passes, settled px), the CNN's motion it must agree with, or None)), the one with
+        the most inliers that agrees and, given the ``image``, passes the outline check (else
+        the one with the most): (warp, inliers, rms px, its outline fits or None), or None."""
         goal_pose, points, normals, k = self._goal
-        best = None
-        for warp, pyramid, settle in tries:
+        found = []
+        for warp, pyramid, settle, cnn_motion in tries:
             result = register(points, normals, pyramid, warp, *settle)
-            if result is None or (best is not None and result[1] <= best[1]):
-                continue
-            if cnn_motion is None or self._agrees(
-                    motion_from_warp(result[0], goal_pose[2], k['fx']), cnn_motion):
-                best = result
-        return best
+            if result is not None and (cnn_motion is None or self._agrees(
+                    motion_from_warp(result[0], goal_pose[2], k['fx']), cnn_motion)):
+                found.append(result + (None,))
+        found.sort(key=lambda result: -result[1])
+        if image is not None:
+            for i, (warp, inliers, rms, _) in enumerate(found):
+                if inliers < self.min_inliers:
+                    break
+                fits = self._outline_fits(image, compose_motion(
+                    goal_pose, motion_from_warp(warp, goal_pose[2], k['fx'])))
+                found[i] = (warp, inliers, rms, fits)
+                if self._fit_holds(fits):
+                    return found[i]
+        return found[0] if found else None
 
     def _agrees(self, motion, cnn_motion):
         """Whether an alignment's ``motion`` is within ``max_correction`` of the CNN's."""

@@ -96,6 +96,9 @@ class PoseEstimatorNode(Node):
         min_confidence = self.get_parameter('min_confidence').value
         if not 0.0 < min_confidence < 1.0:
             raise ValueError(f'parameter min_confidence={min_confidence}: must be in (0, 1)')
+        min_pose_outline = self.get_parameter('min_pose_outline').value
+        if not 0.0 <= min_pose_outline < 1.0:
+            raise ValueError(f'parameter min_pose_outline={min_pose_outline}: must be in [0, 1)')
         self._lock = threading.Lock()
         self._stopping = False
         self._latest = None          # newest camera frame (for ~/capture_goal)
@@ -144,7 +147,8 @@ class PoseEstimatorNode(Node):
                                    'full-resolution crop around the part')
         self._estimators = {'cnn': coarse, 'orb': orb}
         if cnn.reference_frame == PART_FRAME:   # the fine stage needs the part's geometry
-            self._estimators['cnn_aligned'] = PartAlignedEstimator(coarse)
+            self._estimators['cnn_aligned'] = PartAlignedEstimator(
+                coarse, min_pose_outline=min_pose_outline)
         if method not in self._estimators:
             self._worker.shutdown()
             raise ValueError(f"parameter method='{method}' needs a part-relative model; "
@@ -203,6 +207,11 @@ class PoseEstimatorNode(Node):
         self.declare_parameter('min_confidence', 0.5, desc(
             'an estimate whose part-in-view confidence is below this is invalid',
             ParameterType.PARAMETER_DOUBLE, True, 'in (0, 1)'))
+        self.declare_parameter('min_pose_outline', 0.65, desc(
+            "method cnn_aligned: an estimate is invalid where fewer than this fraction of the "
+            "part's outline, projected at its pose, lies within 1 px of an edge of the image, "
+            'or where the part turned end for end fits better; 0 = no check',
+            ParameterType.PARAMETER_DOUBLE, True, 'in [0, 1)'))
         self.declare_parameter('method', 'cnn', desc(
             'estimator: cnn (the network, part-relative), cnn_aligned (the network, refined by '
             "aligning the goal image's part with the current image; part-relative models) or orb "
