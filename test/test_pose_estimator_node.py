@@ -436,6 +436,7 @@ def test_diagnostics_report_missing_frames_and_the_latest_validity(make_harness,
     assert 'invalid' in status.message
     values = dict((v.key, v.value) for v in status.values)
     assert int(values['invalid frames']) >= 6 and values['method'] == 'cnn'
+    assert values['pose outline'] == ''              # (method cnn: no outline check)
     for stage in ('queue', 'decode', 'inference', 'publish', 'total'):   # where the time goes
         p50, p99 = (float(v) for v in values[f'{stage} ms p50/p99'].split('/'))
         assert 0.0 <= p50 <= p99
@@ -479,6 +480,14 @@ def test_cnn_aligned_needs_a_part_relative_model(make_harness, sure_model_path):
     variances = pose_cov_stamped_to_estimate(msg)[2]
     assert np.allclose(variances, ALIGNED_SIGMA ** 2)       # the fine stage's estimate went out
     assert h.node.frame_counts['aligned'] >= 1              # and is counted by the time it did
+    from diagnostic_msgs.msg import DiagnosticArray
+    statuses = []
+    h.tester.create_subscription(
+        DiagnosticArray, '/diagnostics',
+        lambda m: statuses.extend(s for s in m.status if s.name.endswith(': estimator')), 10)
+    assert h.spin_until(lambda: statuses, timeout=5.0)
+    outline = dict((v.key, v.value) for v in statuses[-1].values)['pose outline']
+    assert float(outline) > 0.9                     # the check's figure on the aligned frame
     with pytest.raises(ValueError, match=r'min_pose_outline=1.0: must be in \[0, 1\)'):
         make_harness(model=sure_model_path, method='cnn_aligned', min_pose_outline=1.0)
     h = make_harness(model=sure_model_path, method='cnn_aligned', min_pose_outline=0.0)

@@ -111,6 +111,7 @@ class PoseEstimatorNode(Node):
         self._throttle = WarningThrottle(WARN_THROTTLE_S)   # one per kind of problem
         self._gaps = FrameGapDetector()
         self._last_estimate = None   # the latest Estimate, for diagnostics
+        self._last_outline = None    # cnn_aligned: its outline check's fraction on that frame
         self._reported_missing = 0
         # The one thread that runs torch: it loads the model, then serves frames and goals.
         self._worker = ThreadPoolExecutor(
@@ -314,10 +315,12 @@ class PoseEstimatorNode(Node):
                 self.get_logger().error(f'inference failed: {exc!r}')
             return
         self._stages.mark('inference')
-        self._last_estimate = estimate
+        stats = getattr(self._estimator, 'last_stats', None) or {}
+        with self._lock:
+            self._last_estimate, self._last_outline = estimate, stats.get('pose_outline')
         # Counted before publishing: whoever receives the estimate sees it counted.
         self._count('processed' if estimate.valid else 'invalid')
-        if (getattr(self._estimator, 'last_stats', None) or {}).get('aligned'):
+        if stats.get('aligned'):
             self._count('aligned')   # cnn_aligned: the fine stage counted for this frame
         self._current_pub.publish(estimate_to_pose_cov_stamped(estimate, msg.header.stamp))
         if self._tf_pub is not None and estimate.valid and estimate.frame == PART_FRAME:
@@ -414,6 +417,7 @@ class PoseEstimatorNode(Node):
         """`<full name>: estimator` at 1 Hz of wall time: counts, gaps, the latest validity."""
         with self._lock:
             counts, missing, estimate = dict(self._counts), self._gaps.missing, self._last_estimate
+            outline = self._last_outline
         level, message = DiagnosticStatus.OK, 'estimating'
         if estimate is None:
             level, message = DiagnosticStatus.WARN, 'no camera frame estimated yet'
@@ -428,6 +432,8 @@ class PoseEstimatorNode(Node):
                   KeyValue(key='goal', value=str(self._goal_pose is not None)),
                   KeyValue(key='confidence',
                            value='' if estimate is None else f'{estimate.confidence:.3f}'),
+                  KeyValue(key='pose outline',
+                           value='' if outline is None else f'{outline:.3f}'),
                   KeyValue(key='missing frames', value=str(missing))]
         values += [KeyValue(key=f'{key} frames', value=str(n)) for key, n in counts.items()]
         values += [KeyValue(key=key, value=text) for key, text in self._stages.key_values()]
