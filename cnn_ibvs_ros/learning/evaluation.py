@@ -112,20 +112,20 @@ def predict_one_by_one(estimator, images, progress=True):
 
 
 def predict_aligned(estimator, images, progress=True):
-    """((N, 4) poses, (N,) refined, (N,) valid) of the fine stage's goal refinement of a
+    """((N, 4) poses, (N,) confidence, (N,) refined) of the fine stage's goal refinement of a
     sequence of N full-resolution images (the coarse ``estimator``'s pose where the part's
-    outline does not fit: refined False); valid where the coarse stage and the outline check
-    accept the pose."""
+    outline does not fit: refined False); the confidence of an estimate the coarse stage or
+    the outline check refuses counts as 0."""
     from tqdm import tqdm
     aligned = PartAlignedEstimator(estimator)
-    poses, refined, valid = np.empty((len(images), 4)), np.zeros(len(images), bool), \
-        np.zeros(len(images), bool)
+    poses, confidence = np.empty((len(images), 4)), np.zeros(len(images))
+    refined = np.zeros(len(images), bool)
     for i, image in enumerate(tqdm(images, desc='fine stage', unit='img',
                                    disable=not progress)):
         estimate = aligned.checked(image, aligned.estimate_goal(image))
-        poses[i], valid[i] = estimate.pose, estimate.valid
+        poses[i], confidence[i] = estimate.pose, estimate.confidence if estimate.valid else 0.0
         refined[i] = aligned.last_stats['goal_outline']
-    return poses, refined, valid
+    return poses, confidence, refined
 
 
 def heldout_spec(metadata, seed, samples, randomize=None, config=None, variant='eval'):
@@ -263,26 +263,27 @@ def evaluate(args, progress=True):
                   'negatives': spec.negatives if spec.frame == 'part' else 0.0}
     if not valid.any():
         raise ValueError('no image of the set has the part fully in view: nothing to score')
-    if coarse is not estimator:
+    refined = None
+    if args.method == 'cnn_aligned':     # (every image: the outline check decides validity too)
+        predicted, validity, refined = predict_aligned(coarse, images, progress)
+        refined = refined[valid]
+    elif coarse is not estimator:
         predicted, validity = predict_one_by_one(coarse, images, progress)
     else:
         predicted, validity = predict_in_batches(
             estimator, resize_images(images, estimator.input_size) if aligned else images)
-    refined = None
-    if args.method == 'cnn_aligned':     # (every image: the outline check decides validity too)
-        predicted, refined, checked = predict_aligned(coarse, images, progress)
-        validity = np.where(checked, validity, 0.0)
-        refined = refined[valid]
     stats = error_stats(predicted[valid], poses[valid])
     checks = validity_stats(validity, valid, estimator.min_confidence)
     if args.garbage:
         junk_size = (images.shape[2], images.shape[1]) if aligned else estimator.input_size
         junk = dataset_collect.synthetic_garbage(args.garbage, junk_size,
                                                  np.random.default_rng(args.seed))
-        junk_validity = (predict_one_by_one(coarse, junk, False)[1] if coarse is not estimator
-                         else predict_in_batches(estimator, junk)[1])
         if args.method == 'cnn_aligned':
-            junk_validity = np.where(predict_aligned(coarse, junk, False)[2], junk_validity, 0.0)
+            junk_validity = predict_aligned(coarse, junk, False)[1]
+        elif coarse is not estimator:
+            junk_validity = predict_one_by_one(coarse, junk, False)[1]
+        else:
+            junk_validity = predict_in_batches(estimator, junk)[1]
         checks['garbage_false_accept'] = float(np.mean(junk_validity >= estimator.min_confidence))
         checks['garbage_frames'] = int(args.garbage)
     model_path = Path(info['path'])

@@ -286,14 +286,17 @@ class PartAlignedEstimator:
         self.last_stats['seconds'] = time.perf_counter() - t0
         return estimate
 
-    def _outline_fits(self, image, pose):
+    def _outline_fits(self, image, pose, level=None):
         """(fraction of the part's outline seen from ``pose`` within 1 px of an edge of
-        ``image``, the same for the part turned end for end)."""
+        ``image``, the same for the part turned end for end), on ``level`` (a full-resolution
+        level of :meth:`_search_region` around the outline; None: computed here)."""
         k = self._camera(image.shape)
         outline, normals = self._outline(pose, k, CHECK_EVERY)
         turned, turned_normals = self._outline(part_turned(pose), k, CHECK_EVERY)
+        if level is None:
+            level = self._search_region(image, [outline], k, TRACK_LEVELS)[0]
         hits = on_edge(np.vstack([outline, turned]), np.vstack([normals, turned_normals]),
-                       self._search_region(image, [outline], k, TRACK_LEVELS)[0])
+                       level)
         return float(hits[:len(outline)].mean()), float(hits[len(outline):].mean())
 
     def checked(self, image, estimate, fits=None):
@@ -428,7 +431,7 @@ class PartAlignedEstimator:
         tries = [(starts[0], pyramid, (MAX_SETTLE, SETTLED_PX), motion)] + [
             (w, fine, (FINE_SETTLE, SETTLED_PX), motion) for w in starts] + [
             (w, fine, (FINE_SETTLE, SETTLED_PX), None) for w in last]
-        return self._best(tries, image if self.min_pose_outline else None)
+        return self._best(tries, (image, pyramid[-1]) if self.min_pose_outline else None)
 
     def _predicted_warp(self):
         """The next frame's warp while tracking: the last one moved as from the one before."""
@@ -438,11 +441,12 @@ class PartAlignedEstimator:
         last3, before3 = (np.vstack([w, [0.0, 0.0, 1.0]]) for w in (last, before))
         return (last3 @ np.linalg.inv(before3) @ last3)[:2]
 
-    def _best(self, tries, image=None):
+    def _best(self, tries, check=None):
         """Of the registrations of the goal's points ``tries`` ((start warp, pyramid, (most
         extra passes, settled px), the CNN's motion it must agree with, or None)), the one with
-        the most inliers that agrees and, given the ``image``, passes the outline check (else
-        the one with the most): (warp, inliers, rms px, its outline fits or None), or None."""
+        the most inliers that agrees and, given ``check`` ((the image, its full-resolution
+        level around the tries)), passes the outline check (else the one with the most):
+        (warp, inliers, rms px, its outline fits or None), or None."""
         goal_pose, points, normals, k = self._goal
         found = []
         for warp, pyramid, settle, cnn_motion in tries:
@@ -451,12 +455,13 @@ class PartAlignedEstimator:
                     motion_from_warp(result[0], goal_pose[2], k['fx']), cnn_motion)):
                 found.append(result + (None,))
         found.sort(key=lambda result: -result[1])
-        if image is not None:
+        if check is not None:
+            image, level = check
             for i, (warp, inliers, rms, _) in enumerate(found):
                 if inliers < self.min_inliers:
                     break
                 fits = self._outline_fits(image, compose_motion(
-                    goal_pose, motion_from_warp(warp, goal_pose[2], k['fx'])))
+                    goal_pose, motion_from_warp(warp, goal_pose[2], k['fx'])), level)
                 found[i] = (warp, inliers, rms, fits)
                 if self._fit_holds(fits):
                     return found[i]
