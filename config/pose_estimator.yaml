@@ -19,7 +19,8 @@
     min_confidence: 0.5     # estimates whose part-in-view confidence is below this are invalid
     min_pose_outline: 0.65  # method cnn_aligned: invalid where less of the part's outline, projected at
                             # the estimated pose, lies within 1 px of an image edge (or the part turned
-                            # end for end fits better); 0 = no check (docs/learning.md)
+                            # end for end fits better); a registration not bound to the network must
+                            # fit 0.15 more; 0 = no check (docs/learning.md)
     method: cnn_aligned     # cnn (the network alone; the node's default, any model) | cnn_aligned
                             # (the network refined by edge registration; part-relative models,
                             # as the shipped one) | orb (classical baseline: ORB + RANSAC vs the goal image)

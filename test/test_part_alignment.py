@@ -303,6 +303,119 @@ def test_a_lost_track_is_found_again_where_it_was_checked_last_whatever_the_cnn_
     np.testing.assert_array_equal(estimate.pose, wild)
 
 
+def test_a_registration_not_bound_to_the_cnn_must_fit_the_outline_better(renders, monkeypatch):
+    """An acquisition that agrees with the CNN counts at min_pose_outline; one found from the
+    last checked warp, not bound to the CNN (here: the CNN wild), needs UNBOUND_MARGIN more:
+    false locks a few mm off in z still have 67-78 % of the outline on an edge."""
+    (goal_img, cur_img), (goal_true, cur_true) = renders
+    cnn = StubCNN()
+    estimator = PartAlignedEstimator(cnn)
+    wild = cur_true + [0.015, -0.01, 0.05, math.radians(25.0)]
+    cnn.poses = [(goal_true, True), (cur_true, True), (cur_true, True), (wild, True)]
+    estimator.estimate_goal(goal_img)
+    assert estimator.estimate(cur_img).valid and estimator._last_good is not None
+    monkeypatch.setattr(PartAlignedEstimator, '_outline_fits', lambda self, *_: (0.72, 0.3))
+    assert 0.65 < 0.72 < 0.65 + part_alignment.UNBOUND_MARGIN
+    estimator._track = None
+    estimate = estimator.estimate(cur_img)           # bound to the CNN: 72 % will do
+    assert estimate.valid and estimator.last_stats['aligned']
+    estimator._track = None
+    estimate = estimator.estimate(cur_img)           # from the last warp alone: it will not
+    assert not estimator.last_stats['aligned']       # (the CNN's own pose goes out instead)
+    np.testing.assert_array_equal(estimate.pose, wild)
+
+
+def test_a_lock_lost_where_the_coarse_stage_refuses_is_found_where_the_part_was_seen(renders):
+    """The lock lost while the coarse stage refuses the frame (a new light: the crop stage's
+    crop centred centimetres off): the search from the last warp that passed the outline check
+    (the arm has moved on since: 9 px), not bound to the coarse stage, and the crop stage's
+    own check at the pose found decides; where it says no the frame stays refused, and with
+    no such check (a plain CNN) nothing is searched."""
+    (goal_img, cur_img), (goal_true, cur_true) = renders
+    coarse = StubCropStage()
+    estimator = PartAlignedEstimator(coarse)
+    coarse.poses = [(goal_true, True), (cur_true, True), (cur_true, False), (cur_true, False)]
+    coarse.near_valid = [True, False]
+    goal = estimator.estimate_goal(goal_img)
+    assert estimator.estimate(cur_img).valid and estimator._last_good is not None
+    estimator._track = None                          # the lock lost
+    estimator._last_good = estimator._last_good + [[0.0, 0.0, 7.0], [0.0, 0.0, -5.5]]
+    estimate = estimator.estimate(cur_img)
+    assert estimate.valid and estimator.last_stats['recovered'] and estimate.confidence == 0.95
+    np.testing.assert_allclose(coarse.asked[-1], estimate.pose)   # checked where it was found
+    error = _motion_error(estimate, goal, cur_true, goal_true)
+    assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
+    estimator._track = None
+    estimate = estimator.estimate(cur_img)           # the crop stage says no there
+    assert not estimate.valid and estimate.reason == 'part not in view'
+    assert estimator._track is None and not estimator.last_stats['aligned']
+    cnn = StubCNN()                                  # a plain CNN: its refusal stands
+    estimator = PartAlignedEstimator(cnn)
+    cnn.poses = [(goal_true, True), (cur_true, True), (cur_true, False)]
+    estimator.estimate_goal(goal_img)
+    assert estimator.estimate(cur_img).valid
+    estimator._track = None
+    assert not estimator.estimate(cur_img).valid and not estimator.last_stats['aligned']
+
+
+def test_a_cnn_centimetres_off_in_z_is_found_by_the_wide_search(renders):
+    """Nothing near the CNN passes the outline check and the part was not seen before (a new
+    light: the CNN 80 mm off in z, beyond max_correction): the wide search around the CNN's
+    motion, on its own thread while frames go on refused, finds the part; the next frame is
+    registered from there, and the crop stage's check at the pose found decides.  A plain
+    CNN (no such check) leaves its own pose, refused by the outline check."""
+    (goal_img, cur_img), (goal_true, cur_true) = renders
+    wild = cur_true + [0.006, -0.004, 0.08, math.radians(4.0)]
+    coarse = StubCropStage()
+    estimator = PartAlignedEstimator(coarse)
+    coarse.poses = [(goal_true, True), (wild, True), (wild, True)]
+    coarse.near_valid = [True]
+    goal = estimator.estimate_goal(goal_img)
+    estimate = estimator.estimate(cur_img)       # refused while the search runs beside
+    assert not estimate.valid and estimator._wide is not None
+    estimator._wide.result()
+    estimate = estimator.estimate(cur_img)       # its warp, registered on this frame
+    assert estimate.valid and estimator.last_stats['recovered'], estimator.last_stats
+    assert estimator._wide is None
+    error = _motion_error(estimate, goal, cur_true, goal_true)
+    assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
+    cnn = StubCNN()
+    estimator = PartAlignedEstimator(cnn)
+    cnn.poses = [(goal_true, True), (wild, True)]
+    estimator.estimate_goal(goal_img)
+    estimate = estimator.estimate(cur_img)
+    assert not estimate.valid and "outline does not fit" in estimate.reason
+
+
+def test_frames_without_the_part_stay_refused_after_a_lock():
+    """The shipped models, locked on the part, then the lock lost: garbage frames (noise,
+    black, white, flat colours, gradients) and the platform without the part stay invalid
+    through the search where the part was last seen."""
+    from cnn_ibvs_ros.learning.checkpoint import load_estimator
+    from cnn_ibvs_ros.learning.crop_stage import load_crop_stage
+    from cnn_ibvs_ros.learning.dataset_collect import synthetic_garbage
+    from cnn_ibvs_ros.simulation.sim import MH5Sim, pose_from_part_relative
+    estimator = PartAlignedEstimator(load_crop_stage(load_estimator(None, device='cpu'), None,
+                                                     device='cpu'))
+    sim = MH5Sim()
+    try:
+        for rel in (GOAL, compose_motion(GOAL, [0.004, -0.003, 0.01, 0.05])):
+            sim.place(pose_from_part_relative(rel, sim.part_pose(), sim.block_top_z))
+            image = sim.render().copy()
+            if rel is GOAL:
+                assert estimator.estimate_goal(image).valid
+        sim.remove_part()
+        frames = [sim.render().copy()] + list(synthetic_garbage(10, (480, 360),
+                                                                np.random.default_rng(0)))
+    finally:
+        sim.close()
+    for frame in frames:
+        assert estimator.estimate(image).valid and estimator.last_stats['aligned']
+        estimator._track = None                      # the lock lost
+        assert not estimator.estimate(frame).valid
+        assert estimator._track is None and not estimator.last_stats['aligned']
+
+
 def test_a_base_frame_model_is_refused():
     cnn = StubCNN()
     cnn.reference_frame = 'base_link'

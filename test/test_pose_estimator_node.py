@@ -486,8 +486,9 @@ def test_cnn_aligned_needs_a_part_relative_model(make_harness, sure_model_path):
         DiagnosticArray, '/diagnostics',
         lambda m: statuses.extend(s for s in m.status if s.name.endswith(': estimator')), 10)
     assert h.spin_until(lambda: statuses, timeout=5.0)
-    outline = dict((v.key, v.value) for v in statuses[-1].values)['pose outline']
-    assert float(outline) > 0.9                     # the check's figure on the aligned frame
+    values = dict((v.key, v.value) for v in statuses[-1].values)
+    assert float(values['pose outline']) > 0.9      # the check's figure on the aligned frame
+    assert values['recovered frames'] == '0'        # (aligned from the CNN, not recovered)
     with pytest.raises(ValueError, match=r'min_pose_outline=1.0: must be in \[0, 1\)'):
         make_harness(model=sure_model_path, method='cnn_aligned', min_pose_outline=1.0)
     h = make_harness(model=sure_model_path, method='cnn_aligned', min_pose_outline=0.0)

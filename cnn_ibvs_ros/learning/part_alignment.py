@@ -37,9 +37,19 @@ An alignment counts only when at least ``min_inliers`` of the goal's points lie 
 (within 1 px); otherwise the CNN's estimate goes out unchanged.  The coarse stage's validity
 decides validity either way: an invalid frame goes out invalid and ends the lock.
 
+Recovering: where nothing near the CNN passes the outline check below (the coarse stage
+refuses the frame, or it is centimetres off: both seen under new lights), the search is not
+bound to the CNN: around the last warp that passed the check (where the arm last saw the
+part: it stopped there when its estimates were refused), then, with a valid coarse estimate,
+over a wide grid around it (scales 0.6-1.6, shifts of +-48 px), on a thread of its own while
+the frames go on refused.  What it finds counts only after the outline check and the coarse
+stage's own check at the pose found (``estimate_near``), as a tracked frame does; a coarse
+stage without such a check (a plain CNN) is never searched beyond.
+
 Last, every estimate that would go out valid is verified against the part's model: its
 outline, projected at the estimated pose, must lie on the frame's edges (``min_pose_outline``
-of its points within 1 px of one).  A new light can send the CNN wild and the registration
+of its points within 1 px of one; ``UNBOUND_MARGIN`` more for a registration not bound to the
+CNN: false locks a few mm off in z still fit 0.67-0.78).  A new light can send the CNN wild and the registration
 with it, onto the part turned half or a quarter turn or onto a scale 16 % off, where the
 goal's points still find edges enough; the part's outline does not (it fits at the truth).
 Such a frame goes out invalid, saying why, and ends the lock: the arm does not move on it.
@@ -86,6 +96,11 @@ _OUTLINE_POINTS, _OUTLINE_NORMALS = _sample_outline(PART_OUTLINE, PART_OUTLINE_H
 # of the outline's points (~1.5 mm apart), and the most by which the outline turned end for end
 # may fit better than the estimate's.
 CHECK_EVERY, TURNED_MARGIN = 3, 0.05
+# How much more of the outline must fit (above min_pose_outline) where a registration is not
+# bound to the CNN (the searches where the part was last seen and the wide one): along
+# approaches under new lights (seed 17, 50 + 50), 4 of 230 right acquisitions (3 mm / 3 deg)
+# fitted less than 0.8, and 9 of the 12 wrong ones (most 5-10 mm off in z) 0.67-0.78.
+UNBOUND_MARGIN = 0.15
 # Expected error of an aligned estimate (m, m, m, rad): its published variances.
 ALIGNED_SIGMA = np.array([0.3e-3, 0.3e-3, 1.0e-3, math.radians(0.2)])
 # Largest drop of the inlier fraction from the last acquisition that a tracked frame may show
@@ -100,6 +115,13 @@ _SHIFTS = np.arange(-12.0, 12.5, 4.0)
 SEARCH_GRID = (np.radians(np.arange(-10.0, 10.5, 2.5)), np.arange(0.88, 1.125, 0.04),
                np.stack(np.meshgrid(_SHIFTS, _SHIFTS), -1).reshape(-1, 2), 100, 2)
 SEARCH_MARGIN = 32
+# The wide search where nothing near the CNN passes the outline check and the part was not
+# seen before (under a new light the CNN can be 10 cm off in z): rotations, scales, shifts,
+# points, starts kept around the CNN's motion, and the margin searched (px).
+_WIDE_SHIFTS = np.arange(-48.0, 48.5, 8.0)
+WIDE_GRID = (np.radians(np.arange(-15.0, 15.5, 5.0)), np.arange(0.6, 1.65, 0.1),
+             np.stack(np.meshgrid(_WIDE_SHIFTS, _WIDE_SHIFTS), -1).reshape(-1, 2), 100, 3)
+WIDE_MARGIN = 96
 
 
 def _rotation(angle):
@@ -174,7 +196,8 @@ class PartAlignedEstimator:
     min_points: fewest goal edge points to align with (fewer: the CNN alone).
     min_pose_outline: least fraction (0..1; 0 = no check) of the part's outline, projected at
         a valid estimate's pose, within 1 px of an edge of the frame; below it the estimate
-        goes out invalid.  Along approaches in the scenarios' scenes (seed 17, 50 each),
+        goes out invalid.  A registration not bound to the CNN (where the part was last seen,
+        the wide search) must fit ``UNBOUND_MARGIN`` (0.15) more to count.  Along approaches in the scenarios' scenes (seed 17, 50 each),
         estimates within 3 mm / 3 deg of the truth had >= 0.84 in the nominal scene and with
         the part moved, >= 0.74 in sensor noise, >= 0.86 among distractors, and under new
         lights 1 of 2603 had less than 0.65; of those 10 mm / 10 deg or more off, 13 of 15 had
@@ -206,6 +229,8 @@ class PartAlignedEstimator:
         self._acquired_inliers = 0.0    # the inlier fraction of the last acquisition
         self._last_good = None  # the warp of the last aligned estimate that passed the check
         self._pool = None       # the thread that registers a tracked frame beside the check
+        self._searcher = None   # the thread of the wide search, and the search running there
+        self._wide = None
         self.last_stats = {}
 
     def __getattr__(self, name):
@@ -240,7 +265,7 @@ class PartAlignedEstimator:
         self.last_stats = {'goal_outline': False}     # (True: the goal refined, points taken)
         if not estimate.valid:
             return estimate
-        self._goal = self._track = self._last_good = None
+        self._goal = self._track = self._last_good = self._wide = None
         k = self._camera(image.shape)
         # From the CNN's pose and from the part turned end for end (the CNN's flips): the
         # outline with more of its points on an edge (the chamfer corner and the step tell).
@@ -282,7 +307,7 @@ class PartAlignedEstimator:
         t0 = time.perf_counter()
         estimate = self.checked(image, *self._estimate(image))
         if self.last_stats['aligned']:          # (valid, aligned, checked)
-            self._last_good = self._track[1]
+            self._last_good, self._wide = self._track[1], None
         self.last_stats['seconds'] = time.perf_counter() - t0
         return estimate
 
@@ -320,10 +345,12 @@ class PartAlignedEstimator:
             f"the part's outline does not fit the image at the estimated pose ({fraction:.0%} "
             f"of it on an edge, {why})"))
 
-    def _fit_holds(self, fits):
-        """Whether outline ``fits`` (:meth:`_outline_fits`) pass the check."""
+    def _fit_holds(self, fits, margin=0.0):
+        """Whether outline ``fits`` (:meth:`_outline_fits`) pass the check (with ``margin``
+        more of the outline on an edge)."""
         fraction, turned = fits
-        return fraction >= self.min_pose_outline and fraction >= turned - TURNED_MARGIN
+        return (fraction >= self.min_pose_outline + margin
+                and fraction >= turned - TURNED_MARGIN)
 
     def _estimate(self, image):
         """:meth:`estimate` before the outline check: (estimate, its outline fits where the
@@ -352,15 +379,22 @@ class PartAlignedEstimator:
                 return (Estimate(pose, True, check.confidence, PART_FRAME, ALIGNED_SIGMA ** 2),
                         fits)
         estimate = self.cnn.estimate(image)
-        if not estimate.valid or self._goal is None or self._camera(image.shape) != self._goal[3]:
+        if self._goal is None or self._camera(image.shape) != self._goal[3]:
             self._track = None     # (another size than the goal's: no alignment)
             return estimate, None
+        if not estimate.valid:
+            self._track = None
+            return self._recover(image, near) or (estimate, None)
         goal_pose, points, normals, k = self._goal
         if tracked and near is None:
             best = self._track_frame(image)
         if best is None:
             best = self._acquire(image, estimate.pose)
             self._acquired_inliers = best[1] if best is not None else 0.0
+            if self.min_pose_outline and not self._passes(best):
+                recovered = self._recover(image, near, estimate.pose)
+                if recovered is not None:
+                    return recovered
         if best is not None:
             stats.update(inliers=best[1], rms_px=best[2])
         if best is None or best[1] < self.min_inliers:
@@ -402,6 +436,59 @@ class PartAlignedEstimator:
             return None
         return best
 
+    def _recover(self, image, near, cnn_pose=None):
+        """Where nothing near the CNN passes the outline check (the coarse stage refused the
+        frame, or it is centimetres off): the search not bound to the CNN, around the last
+        warp that passed the check (where the arm last saw the part), then around the CNN's
+        ``cnn_pose`` (a valid one) over :data:`WIDE_GRID`.  What it finds must pass the outline check, then
+        the coarse stage's own check at the pose found (``near``: the crop stage), as a
+        tracked frame does.  (estimate, its outline fits), or None (nothing passed, no
+        stage to check with, or the outline check off)."""
+        if near is None or not self.min_pose_outline:
+            return None
+        goal_pose, _, _, k = self._goal
+        best = None
+        if self._last_good is not None:
+            best = self._search(image, [self._last_good], None)
+        if not self._passes(best, UNBOUND_MARGIN) and cnn_pose is not None:
+            best = self._wide_search(image, warp_from_motion(
+                relative_motion(cnn_pose, goal_pose), goal_pose[2], k['fx']))
+        if not self._passes(best, UNBOUND_MARGIN):
+            return None
+        pose = compose_motion(goal_pose, motion_from_warp(best[0], goal_pose[2], k['fx']))
+        check = near(image, pose)
+        if not check.valid:
+            return None
+        self._track, self._acquired_inliers = (None, best[0]), best[1]
+        self.last_stats.update(aligned=True, recovered=True, inliers=best[1], rms_px=best[2])
+        return Estimate(pose, True, check.confidence, PART_FRAME, ALIGNED_SIGMA ** 2), best[3]
+
+    def _wide_search(self, image, start):
+        """The wide search around ``start`` (the CNN's warp) runs on a thread of its own: it
+        takes several frames' time, and the frames go on meanwhile (refused: the arm stands
+        still).  Started from this frame where none runs; once it has found a registration
+        that passes the check, the search from that warp on this frame (the part has not moved
+        relative to the still camera), or None until then and where it found none."""
+        if self._wide is None:
+            if self._searcher is None:
+                self._searcher = ThreadPoolExecutor(max_workers=1,
+                                                    thread_name_prefix='part_alignment_wide')
+            self._wide = self._searcher.submit(self._search, np.array(image), [start], None,
+                                               (), True)
+            return None
+        if not self._wide.done():
+            return None
+        search, self._wide = self._wide, None
+        found = search.result()
+        return (self._search(image, [found[0]], None) if self._passes(found, UNBOUND_MARGIN)
+                else None)
+
+    def _passes(self, best, margin=0.0):
+        """Whether a registration (:meth:`_best`) counts and passed the outline check (by
+        ``margin`` more)."""
+        return (best is not None and best[1] >= self.min_inliers and best[3] is not None
+                and self._fit_holds(best[3], margin))
+
     def _acquire(self, image, cnn_pose):
         """Acquiring (or the track lost): the alignment with the most inliers that agrees
         with the CNN, from where the part's outline fits from the CNN's pose (a start only:
@@ -410,27 +497,40 @@ class PartAlignedEstimator:
         on, also from the last warp that passed it, not bound to the CNN (a CNN gone wild
         while the arm stood still), and the one with the most inliers that passes the check
         wins."""
-        goal_pose, points, normals, k = self._goal
+        goal_pose, _, _, k = self._goal
         motion = relative_motion(cnn_pose, goal_pose)
         fit = self._fit_outline(image, cnn_pose, k, self.min_inliers)
         starts = [] if fit is None else [
             warp_from_motion(relative_motion(fit[0], goal_pose), goal_pose[2], k['fx'])]
         starts.append(warp_from_motion(motion, goal_pose[2], k['fx']))
         last = [self._last_good] if self._last_good is not None and self.min_pose_outline else []
+        return self._search(image, starts, motion, last)
+
+    def _search(self, image, starts, motion, unbound=(), wide=False):
+        """The registration of the goal's points (:meth:`_best`) from ``starts`` and the
+        chamfer search's best starts around the last of them (:data:`SEARCH_GRID`), each
+        bound to the CNN's ``motion`` (None: not bound), and from the ``unbound`` warps;
+        ``wide``: from the best starts of :data:`WIDE_GRID` alone, each coarse to fine."""
+        _, points, normals, k = self._goal
         pyramid = self._search_region(
-            image, [points @ w[:, :2].T + w[:, 2] for w in starts + last], k, LEVELS,
-            SEARCH_MARGIN)
+            image, [points @ w[:, :2].T + w[:, 2] for w in list(starts) + list(unbound)], k,
+            LEVELS, WIDE_MARGIN if wide else SEARCH_MARGIN)
         factor, gx, gy, origin, _ = pyramid[0]
-        starts += chamfer_starts(points, normals, orientation_distances(gx, gy), factor, origin,
-                                 starts[-1], *SEARCH_GRID)
+        found = chamfer_starts(points, normals, orientation_distances(gx, gy), factor, origin,
+                               starts[-1], *(WIDE_GRID if wide else SEARCH_GRID))
+        coarse = (MAX_SETTLE, SETTLED_PX)
+        if wide:      # (the grid's steps, 8 px and 10 %, are beyond the fine search alone)
+            return self._best([(w, pyramid, coarse, motion) for w in found],
+                              (image, pyramid[-1]))
+        starts = list(starts) + found
         # Coarse to fine from the first start (the outline's if it fitted, else the CNN's);
         # every start at full resolution alone: a wide search can lock onto the part's shadow
         # or base, a few % larger and offset, and from a start close enough the search at
         # full resolution stays on the part.
         fine = [pyramid[-1][:4] + (FINE_RADII,)]
-        tries = [(starts[0], pyramid, (MAX_SETTLE, SETTLED_PX), motion)] + [
+        tries = [(starts[0], pyramid, coarse, motion)] + [
             (w, fine, (FINE_SETTLE, SETTLED_PX), motion) for w in starts] + [
-            (w, fine, (FINE_SETTLE, SETTLED_PX), None) for w in last]
+            (w, fine, (FINE_SETTLE, SETTLED_PX), None) for w in unbound]
         return self._best(tries, (image, pyramid[-1]) if self.min_pose_outline else None)
 
     def _predicted_warp(self):
@@ -443,29 +543,32 @@ class PartAlignedEstimator:
 
     def _best(self, tries, check=None):
         """Of the registrations of the goal's points ``tries`` ((start warp, pyramid, (most
-        extra passes, settled px), the CNN's motion it must agree with, or None)), the one with
-        the most inliers that agrees and, given ``check`` ((the image, its full-resolution
-        level around the tries)), passes the outline check (else the one with the most):
-        (warp, inliers, rms px, its outline fits or None), or None."""
+        extra passes, settled px), the CNN's motion it must agree with, or None: not bound to
+        it)), the one with the most inliers that agrees and, given ``check`` ((the image, its
+        full-resolution level around the tries)), passes the outline check, by
+        ``UNBOUND_MARGIN`` more where not bound (else the bound one with the most; without
+        ``check``, the one with the most): (warp, inliers, rms px, its outline fits or None),
+        or None."""
         goal_pose, points, normals, k = self._goal
         found = []
         for warp, pyramid, settle, cnn_motion in tries:
             result = register(points, normals, pyramid, warp, *settle)
             if result is not None and (cnn_motion is None or self._agrees(
                     motion_from_warp(result[0], goal_pose[2], k['fx']), cnn_motion)):
-                found.append(result + (None,))
-        found.sort(key=lambda result: -result[1])
+                unbound = cnn_motion is None and check is not None    # (not a tracked frame)
+                found.append((result + (None,), UNBOUND_MARGIN if unbound else 0.0))
+        found.sort(key=lambda entry: -entry[0][1])
         if check is not None:
             image, level = check
-            for i, (warp, inliers, rms, _) in enumerate(found):
+            for i, ((warp, inliers, rms, _), margin) in enumerate(found):
                 if inliers < self.min_inliers:
                     break
                 fits = self._outline_fits(image, compose_motion(
                     goal_pose, motion_from_warp(warp, goal_pose[2], k['fx'])), level)
-                found[i] = (warp, inliers, rms, fits)
-                if self._fit_holds(fits):
-                    return found[i]
-        return found[0] if found else None
+                found[i] = ((warp, inliers, rms, fits), margin)
+                if self._fit_holds(fits, margin):
+                    return found[i][0]
+        return next((result for result, margin in found if not margin), None)
 
     def _agrees(self, motion, cnn_motion):
         """Whether an alignment's ``motion`` is within ``max_correction`` of the CNN's."""

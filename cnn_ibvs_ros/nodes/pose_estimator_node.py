@@ -104,7 +104,8 @@ class PoseEstimatorNode(Node):
         self._latest = None          # newest camera frame (for ~/capture_goal)
         self._pending = None         # (newest frame not yet taken by the worker, its arrival)
         self._stages = StageTimes(('queue', 'decode', 'inference', 'publish', 'total'))
-        self._counts = {'processed': 0, 'invalid': 0, 'skipped': 0, 'bad': 0, 'aligned': 0}
+        self._counts = {'processed': 0, 'invalid': 0, 'skipped': 0, 'bad': 0, 'aligned': 0,
+                        'recovered': 0}
         self._goal_pose = None       # cached goal estimate, None = no goal
         self._goal_generation = 0    # bumped by every goal change, so stale jobs don't publish
         self._staged_goal = None     # (path, image) validated by the parameter callback
@@ -211,7 +212,8 @@ class PoseEstimatorNode(Node):
         self.declare_parameter('min_pose_outline', 0.65, desc(
             "method cnn_aligned: an estimate is invalid where fewer than this fraction of the "
             "part's outline, projected at its pose, lies within 1 px of an edge of the image, "
-            'or where the part turned end for end fits better; 0 = no check',
+            'or where the part turned end for end fits better (a registration not bound to '
+            'the network must fit 0.15 more); 0 = no check',
             ParameterType.PARAMETER_DOUBLE, True, 'in [0, 1)'))
         self.declare_parameter('method', 'cnn', desc(
             'estimator: cnn (the network, part-relative), cnn_aligned (the network, refined by '
@@ -322,6 +324,8 @@ class PoseEstimatorNode(Node):
         self._count('processed' if estimate.valid else 'invalid')
         if stats.get('aligned'):
             self._count('aligned')   # cnn_aligned: the fine stage counted for this frame
+        if stats.get('recovered'):
+            self._count('recovered')     # ... found by the search beyond the coarse stage
         self._current_pub.publish(estimate_to_pose_cov_stamped(estimate, msg.header.stamp))
         if self._tf_pub is not None and estimate.valid and estimate.frame == PART_FRAME:
             self._publish_part_tf(estimate.pose, msg.header)
@@ -491,7 +495,9 @@ class PoseEstimatorNode(Node):
     def frame_counts(self):
         """Counts of camera frames: processed (valid estimate), invalid (estimate marked
         invalid), skipped (replaced while busy), bad (undecodable), aligned (method
-        cnn_aligned: the alignment refined the estimate)."""
+        cnn_aligned: the alignment refined the estimate), recovered (of those, found where
+        the coarse stage was refused or far off: the search where the part was last seen, or
+        the wide search)."""
         with self._lock:
             return dict(self._counts)
 
