@@ -49,9 +49,10 @@ stage without such a check (a plain CNN) is never searched beyond.
 Last, every estimate that would go out valid is verified against the part's model: its
 outline, projected at the estimated pose, must lie on the frame's edges (``min_pose_outline``
 of its points within 1 px of one; ``UNBOUND_MARGIN`` more for a registration not bound to the
-CNN: false locks a few mm off in z still fit 0.67-0.78).  A new light can send the CNN wild and the registration
-with it, onto the part turned half or a quarter turn or onto a scale 16 % off, where the
-goal's points still find edges enough; the part's outline does not (it fits at the truth).
+CNN: false locks a few mm off in z still fit 0.67-0.78).  A new light can send the CNN wild
+and the registration with it, onto the part turned half or a quarter turn or onto a scale
+16 % off, where the goal's points still find edges enough; the part's outline does not (it
+fits at the truth).
 Such a frame goes out invalid, saying why, and ends the lock: the arm does not move on it.
 """
 import dataclasses
@@ -197,11 +198,12 @@ class PartAlignedEstimator:
     min_pose_outline: least fraction (0..1; 0 = no check) of the part's outline, projected at
         a valid estimate's pose, within 1 px of an edge of the frame; below it the estimate
         goes out invalid.  A registration not bound to the CNN (where the part was last seen,
-        the wide search) must fit ``UNBOUND_MARGIN`` (0.15) more to count.  Along approaches in the scenarios' scenes (seed 17, 50 each),
-        estimates within 3 mm / 3 deg of the truth had >= 0.84 in the nominal scene and with
-        the part moved, >= 0.74 in sensor noise, >= 0.86 among distractors, and under new
-        lights 1 of 2603 had less than 0.65; of those 10 mm / 10 deg or more off, 13 of 15 had
-        0.35-0.64 (the other two were 10 mm off in z, which the outline hardly sees).
+        the wide search) must fit ``UNBOUND_MARGIN`` (0.15) more to count.  Along approaches
+        in the scenarios' scenes (seed 17, 50 each), estimates within 3 mm / 3 deg of the
+        truth had >= 0.84 in the nominal scene and with the part moved, >= 0.74 in sensor
+        noise, >= 0.86 among distractors, and under new lights 1 of 2603 had less than 0.65;
+        of those 10 mm / 10 deg or more off, 13 of 15 had 0.35-0.64 (the other two were 10 mm
+        off in z, which the outline hardly sees).
     Every other attribute (``device``, ``input_size``, ``min_confidence``...) is the CNN's.
     """
 
@@ -440,10 +442,10 @@ class PartAlignedEstimator:
         """Where nothing near the CNN passes the outline check (the coarse stage refused the
         frame, or it is centimetres off): the search not bound to the CNN, around the last
         warp that passed the check (where the arm last saw the part), then around the CNN's
-        ``cnn_pose`` (a valid one) over :data:`WIDE_GRID`.  What it finds must pass the outline check, then
-        the coarse stage's own check at the pose found (``near``: the crop stage), as a
-        tracked frame does.  (estimate, its outline fits), or None (nothing passed, no
-        stage to check with, or the outline check off)."""
+        ``cnn_pose`` (a valid one) over :data:`WIDE_GRID`.  What it finds must pass the outline
+        check by ``UNBOUND_MARGIN`` more, then the coarse stage's own check at the pose found
+        (``near``: the crop stage), as a tracked frame does.  (estimate, its outline fits), or
+        None (nothing passed, no stage to check with, or the outline check off)."""
         if near is None or not self.min_pose_outline:
             return None
         goal_pose, _, _, k = self._goal
