@@ -8,7 +8,8 @@ import textwrap
 
 import pytest
 
-from cnn_ibvs_ros.core.realtime import MAX_PRIORITY, check_priority, set_process_priority
+from cnn_ibvs_ros.core.realtime import (MAX_PRIORITY, check_priority, set_background_policy,
+                                        set_process_priority)
 from cnn_ibvs_ros.nodes import node_main
 
 linux_only = pytest.mark.skipif(not hasattr(os, 'SCHED_FIFO'), reason='SCHED_FIFO is Linux only')
@@ -64,6 +65,32 @@ def test_every_thread_gets_the_priority_when_permitted():
         pytest.skip('SCHED_FIFO refused here (e.g. root in a container without CAP_SYS_NICE)')
     assert result['problem'] is None
     assert result['policies'] == [['SCHED_FIFO', 10]]     # both threads, none left behind
+
+
+@linux_only
+def test_a_background_thread_leaves_the_real_time_policy_it_inherited():
+    """The fine stage's wide search (hundreds of ms of CPU) runs at normal priority even in a
+    SCHED_FIFO node: its thread, started by a real-time one, drops the inherited policy."""
+    import threading
+    seen = {}
+
+    def worker():
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))   # as inherited
+        except PermissionError:
+            seen['skip'] = True
+            return
+        seen['before'] = os.sched_getscheduler(0)
+        set_background_policy()
+        seen['after'] = os.sched_getscheduler(0)
+    thread = threading.Thread(target=worker)
+    thread.start()
+    thread.join()
+    if seen.get('skip'):
+        pytest.skip('no permission for SCHED_FIFO here')
+    assert seen == {'before': os.SCHED_FIFO, 'after': os.SCHED_OTHER}
+    set_background_policy()                        # already normal: nothing to do
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
 
 
 @linux_only

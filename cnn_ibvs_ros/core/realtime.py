@@ -54,6 +54,14 @@ def set_process_priority(priority):
     return None
 
 
+def set_background_policy():
+    """Make the calling thread SCHED_OTHER again (a thread inherits the SCHED_FIFO of the one
+    that starts it): for long background work that must not hold a core at real-time
+    priority.  Lowering the policy needs no permission; nothing to do off Linux."""
+    if hasattr(os, 'sched_setscheduler') and os.sched_getscheduler(0) != os.SCHED_OTHER:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def thread_policies():
     """{thread id: (policy name, priority)} of this process's threads."""
     names = {getattr(os, n): n for n in ('SCHED_OTHER', 'SCHED_FIFO', 'SCHED_RR', 'SCHED_BATCH',

@@ -65,6 +65,7 @@ import numpy as np
 
 from cnn_ibvs_ros.core.estimate import PART_FRAME, Estimate
 from cnn_ibvs_ros.core.pose import wrap_angle
+from cnn_ibvs_ros.core.realtime import set_background_policy
 from cnn_ibvs_ros.learning.classical import default_intrinsics, fit_similarity, scale_intrinsics
 from cnn_ibvs_ros.learning.edge_registration import (
     LEVELS, MAX_SETTLE, SETTLED_PX, TRACK_LEVELS, TRACK_SETTLE, TRACK_SETTLED_PX,
@@ -472,9 +473,10 @@ class PartAlignedEstimator:
         that passes the check, the search from that warp on this frame (the part has not moved
         relative to the still camera), or None until then and where it found none."""
         if self._wide is None:
-            if self._searcher is None:
-                self._searcher = ThreadPoolExecutor(max_workers=1,
-                                                    thread_name_prefix='part_alignment_wide')
+            if self._searcher is None:     # (at normal priority, under a real-time node)
+                self._searcher = ThreadPoolExecutor(
+                    max_workers=1, thread_name_prefix='part_alignment_wide',
+                    initializer=set_background_policy)
             self._wide = self._searcher.submit(self._search, np.array(image), [start], None,
                                                (), True)
             return None
