@@ -25,6 +25,12 @@ def pose4_from_site(pos, xmat):
     return np.array([pos[0], pos[1], pos[2], np.arctan2(up[1], up[0])])
 
 
+def _cross(a, b):
+    """a x b of two 3-vectors (np.cross costs ~30x as much on vectors this small)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
+
+
 def tilt_of(xmat):
     """Angle (rad) between the camera's optical axis and straight down."""
     axis = np.asarray(xmat, dtype=float).reshape(3, 3)[:, 2]
@@ -78,9 +84,11 @@ class CameraKinematics:
         pos, rot = self.site_frame(q)
         return pose4_from_site(pos, rot)
 
-    def jacobian(self, q):
-        """6x6 camera-site Jacobian [linear; angular] in base_link at ``q``."""
-        self._set(q)
+    def jacobian(self, q=None):
+        """6x6 camera-site Jacobian [linear; angular] in base_link at ``q`` (None: at the
+        joint positions of the last call)."""
+        if q is not None:
+            self._set(q)
         mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self.site)
         return np.vstack([self._jacp[:, self.dadr], self._jacr[:, self.dadr]])
 
@@ -97,10 +105,10 @@ class CameraKinematics:
         frozen and the solve is repeated without them; the result is scaled down uniformly
         (direction kept) to respect every joint's speed limit.
         """
-        pos, rot = self.site_frame(q)
-        tilt_fix = self.tilt_gain * np.cross(rot[:, 2], DOWN)
+        _, rot = self.site_frame(q)
+        tilt_fix = self.tilt_gain * _cross(rot[:, 2], DOWN)
         twist = np.concatenate([linear, [tilt_fix[0], tilt_fix[1], wz]])
-        jac = self.jacobian(q)
+        jac = self.jacobian()     # (at q, set just above)
         free = np.ones(6)
         for _ in range(3):
             qdot = self._dls(jac, twist, free)
@@ -126,7 +134,7 @@ class CameraKinematics:
         q = np.array(q0, dtype=float)
         for _ in range(iterations):
             pos, rot = self.site_frame(q)
-            err_rot = 0.5 * sum(np.cross(rot[:, i], target_rot[:, i]) for i in range(3))
+            err_rot = 0.5 * sum(_cross(rot[:, i], target_rot[:, i]) for i in range(3))
             err = np.concatenate([target_pos - pos, err_rot])
             if err @ err < tol ** 2:
                 break
