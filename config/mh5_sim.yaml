@@ -16,6 +16,7 @@
     max_linear_speed: 0.25     # m/s per axis, commands are clamped
     max_angular_speed: 1.5     # rad/s
     seed: 0                    # seed of ~/teleport_random
+    msaa_samples: 4            # camera anti-aliasing, samples per pixel (0 = off, 2, 4, 8)
     publish_robot_description: true   # the URDF on robot_description, latched (docs/tf_and_description.md)
     publish_tf: true           # the arm on /tf, /tf_static; false when robot_state_publisher runs instead
     part_truth_frame: part_truth      # TF frame of the part's true pose; '' = not published

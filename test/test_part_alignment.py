@@ -387,6 +387,39 @@ def test_a_cnn_centimetres_off_in_z_is_found_by_the_wide_search(renders):
     assert not estimate.valid and "outline does not fit" in estimate.reason
 
 
+def test_the_fine_stage_follows_z_where_the_part_is_square_to_the_pixels():
+    """The goal taught with the part's edges square to the pixel grid, the part then moved
+    and turned (part_moved, seed 17, trial 15): from the goal down by 1, 2 and 3 mm, the fine
+    stage's z follows the camera.  Without the simulator's anti-aliasing (msaa_samples 0)
+    those edges jump from pixel to pixel, and its z stuck within 0.3 mm of the goal's over
+    those 3 mm: the arm stopped 3.3 mm off (docs/benchmarks.md, fifteenth round)."""
+    from cnn_ibvs_ros.simulation.sim import MH5Sim, pose_from_part_relative
+    goal_rel = np.array([-0.00056, -0.00013, 0.33625, 0.00798])
+    sim = MH5Sim()
+    try:
+        sim.place(pose_from_part_relative(goal_rel, sim.part_pose(), sim.block_top_z))
+        goal_img, goal_true = sim.render().copy(), sim.part_relative_camera_pose()
+        sim.set_part_pose(0.37643, -0.01323, 2.88893)
+        frames = []
+        for dz in (0.0, -0.001, -0.002, -0.003):
+            sim.place(pose_from_part_relative(goal_true + [0.0, 0.0, dz, 0.0], sim.part_pose(),
+                                              sim.block_top_z))
+            frames.append((sim.render().copy(), sim.part_relative_camera_pose()))
+    finally:
+        sim.close()
+    read = []
+    for image, truth in frames:        # each frame acquired afresh, from a CNN 2 mm off in z
+        cnn = StubCNN()
+        estimator = PartAlignedEstimator(cnn)
+        cnn.poses = [(goal_true, True), (truth + [0.001, -0.001, 0.002, 0.01], True)]
+        goal = estimator.estimate_goal(goal_img)
+        estimate = estimator.estimate(image)
+        assert estimate.valid and estimator.last_stats['aligned']
+        read.append(relative_motion(estimate.pose, goal.pose)[2] - (truth[2] - goal_true[2]))
+    # (the shadow, on other sides of the part now, biases every frame alike: read[0])
+    assert np.all(np.abs(np.array(read[1:]) - read[0]) < 0.4e-3), np.round(np.array(read) * 1e3, 2)
+
+
 def test_frames_without_the_part_stay_refused_after_a_lock():
     """The shipped models, locked on the part, then the lock lost: garbage frames (noise,
     black, white, flat colours, gradients) and the platform without the part stay invalid

@@ -34,13 +34,13 @@ def test_collect_train_evaluate(tmp_path, capsys):
     assert 'differ in their camera intrinsics' in capsys.readouterr().err
 
     assert cli.main(['train', '--dataset', str(data_dir), str(more), '--out', str(model),
-                     '--epochs', '12', '--batch-size', '5', '--val', '4', '--threads', '1',
+                     '--epochs', '16', '--batch-size', '5', '--val', '4', '--threads', '1',
                      '--device', 'cpu', '--no-geometric']) == 0   # 26 images: let it fit them
     out = capsys.readouterr().out
     assert 'best epoch' in out and 'rz' in out and 'false accepts' in out
     with open(model.with_name('model.history.csv')) as f:
         history = list(csv.DictReader(f))
-    assert len(history) == 12
+    assert len(history) == 16
     losses = [float(row['train_loss']) for row in history]
     assert losses[-1] < 0.75 * losses[0], losses   # pose + validity + garbage frames: it falls
     assert model.with_name('model.loss.png').stat().st_size > 0

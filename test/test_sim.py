@@ -161,6 +161,26 @@ def test_config_rejects_unknown_keys():
         SimConfig.from_dict({'widht': 3})
 
 
+def test_the_camera_is_anti_aliased_as_configured():
+    with pytest.raises(ValueError, match='msaa_samples must be one of'):
+        SimConfig(msaa_samples=3)
+    sim = MH5Sim(SimConfig(width=160, height=120, msaa_samples=0))
+    try:
+        assert sim.model.vis.quality.offsamples == 0
+        aliased = sim.render().copy()
+    finally:
+        sim.close()
+    sim = MH5Sim(SimConfig(width=160, height=120))
+    try:
+        assert sim.model.vis.quality.offsamples == SimConfig().msaa_samples == 4
+        smooth = sim.render().copy()
+    finally:
+        sim.close()
+    # the same scene; only the edges' pixels differ (their shades between the two sides)
+    changed = np.any(aliased != smooth, axis=2)
+    assert 0 < changed.mean() < 0.2
+
+
 def test_the_part_moves_at_run_time_and_poses_are_measured_relative_to_it(sim):
     from cnn_ibvs_ros.simulation.sim import part_relative_pose, pose_from_part_relative
     sim.reset_scene()

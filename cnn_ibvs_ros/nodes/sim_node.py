@@ -76,6 +76,7 @@ SIM_PARAMETERS = {
     'max_linear_speed': (0.25, 'commands are clamped to this speed per axis (m/s)'),
     'max_angular_speed': (1.5, 'commands are clamped to this yaw rate (rad/s)'),
     'seed': (0, 'seed of ~/teleport_random'),
+    'msaa_samples': (4, 'anti-aliasing of the camera, samples per pixel: 0 (off), 2, 4 or 8'),
 }
 # name -> (default, description); may be changed at run time.
 # name -> (default, description); the scene changes of ~/randomize_scene and the camera noise.

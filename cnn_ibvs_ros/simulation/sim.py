@@ -25,6 +25,9 @@ BLOCK_HEIGHT = 0.012
 WALL_BRAKE_TIME = 0.05  # s, time constant of the approach to a workspace wall
 
 
+MSAA_SAMPLES = (0, 2, 4, 8)     # the camera's anti-aliasing choices (SimConfig.msaa_samples)
+
+
 @dataclass
 class SimConfig:
     """Simulator settings; every field has the documented default (config/mh5_sim.yaml)."""
@@ -39,6 +42,16 @@ class SimConfig:
     max_linear_speed: float = 0.25           # m/s, per axis
     max_angular_speed: float = 1.5           # rad/s
     seed: int = 0
+    # Multisample anti-aliasing of the camera (samples per pixel; 0 = off).  A real camera
+    # integrates light over each pixel, so an edge's sub-pixel place shows in its pixels'
+    # shades; without it an edge square to the pixel grid jumps from pixel to pixel.
+    msaa_samples: int = 4
+
+    def __post_init__(self):
+        if isinstance(self.msaa_samples, bool) or self.msaa_samples not in MSAA_SAMPLES:
+            raise ValueError(f'msaa_samples must be one of {list(MSAA_SAMPLES)}, '
+                             f'got {self.msaa_samples!r}')
+        self.msaa_samples = int(self.msaa_samples)
 
     @classmethod
     def from_dict(cls, values):
@@ -134,6 +147,7 @@ class MH5Sim:
         self.model.vis.global_.offwidth = max(c.width, self.model.vis.global_.offwidth)
         self.model.vis.global_.offheight = max(c.height, self.model.vis.global_.offheight)
         self.model.cam(CAMERA_NAME).fovy[0] = c.fovy_deg
+        self.model.vis.quality.offsamples = c.msaa_samples
         self.data = mujoco.MjData(self.model)
         self._part_mocap = int(self.model.body('block').mocapid[0])
         self._distractor_mocap = [int(self.model.body(n).mocapid[0]) for n in DISTRACTORS]

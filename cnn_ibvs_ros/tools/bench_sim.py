@@ -2,7 +2,7 @@
 
 Physics real-time factor (physics plus the Cartesian controller, no rendering), camera
 frames/s at the configured resolution, the node's per-frame cycle (one camera period of
-physics plus one frame), and where a frame's time goes (shadow pass, MSAA).
+physics plus one frame), and where a frame's time goes (shadow pass, anti-aliasing).
 """
 import json
 import os
@@ -18,11 +18,12 @@ def _median_ms(fn, repeats):
     return time_calls(fn, repeats)['p50_ms']
 
 
-def _render_with_mujoco_default_quality(sim, frames):
-    """Frame time with MuJoCo's default offscreen quality (4x MSAA, 4096 shadow map)."""
+def _render_with_quality(sim, frames, samples, shadow_size):
+    """Frame time with ``samples`` of MSAA and a ``shadow_size`` shadow map (MuJoCo's
+    default offscreen quality: 4, 4096)."""
     quality = sim.model.vis.quality
     saved = quality.offsamples, quality.shadowsize
-    quality.offsamples, quality.shadowsize = 4, 4096
+    quality.offsamples, quality.shadowsize = samples, shadow_size
     renderer = mujoco.Renderer(sim.model, sim.config.height, sim.config.width)
     try:
         def frame():
@@ -55,7 +56,8 @@ def measure(width=480, height=360, frames=100, physics_seconds=5.0, camera_rate=
         model.light_castshadow[:] = 0
         no_shadow_ms = _median_ms(sim.render, frames)
         model.light_castshadow[:] = castshadow
-        defaults_ms = _render_with_mujoco_default_quality(sim, frames)
+        no_msaa_ms = _render_with_quality(sim, frames, 0, model.vis.quality.shadowsize)
+        defaults_ms = _render_with_quality(sim, frames, 4, 4096)
     finally:
         sim.close()
     return {
@@ -65,6 +67,8 @@ def measure(width=480, height=360, frames=100, physics_seconds=5.0, camera_rate=
         'render_ms': render_ms,
         'render_fps': 1000.0 / render_ms,
         'render_without_shadows_ms': no_shadow_ms,
+        'render_without_msaa_ms': no_msaa_ms,
+        'msaa_samples': sim.config.msaa_samples,
         'render_mujoco_default_quality_ms': defaults_ms,
         'node_cycle_ms': cycle_ms,
         'node_cycle_fps': 1000.0 / cycle_ms,
@@ -93,8 +97,11 @@ def run(args):
     print(f"  camera frame                : {figures['render_ms']:6.2f} ms  "
           f"({figures['render_fps']:.0f} frames/s)")
     print(f"    of which the shadow pass  : {figures['render_ms'] - figures['render_without_shadows_ms']:6.2f} ms")
+    print(f"    and the anti-aliasing     : {figures['render_ms'] - figures['render_without_msaa_ms']:6.2f} ms"
+          f"  ({figures['msaa_samples']}x MSAA; msaa_samples 0: "
+          f"{figures['render_without_msaa_ms']:.2f} ms a frame)")
     print(f"    MuJoCo default quality    : {figures['render_mujoco_default_quality_ms']:6.2f} ms  "
-          '(4x MSAA, 4096 shadow map: what our MJCF turns down)')
+          '(4x MSAA, 4096 shadow map: our MJCF turns the shadow map down)')
     print(f"  node cycle (1/{figures['camera_rate_hz']:g} s physics + frame): "
           f"{figures['node_cycle_ms']:6.2f} ms  ({figures['node_cycle_fps']:.0f} cycles/s)")
     return 0

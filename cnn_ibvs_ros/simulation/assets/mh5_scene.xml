@@ -21,9 +21,11 @@
   <option timestep="0.002" integrator="implicitfast"/>
 
   <visual>
-    <!-- offsamples=0 and a 1024 shadow map: on Mesa's CPU rasteriser the defaults (4x MSAA,
-         4096 shadow map) cost 30-60 ms a frame; these cost ~14 ms (bench-sim). -->
-    <quality shadowsize="1024" offsamples="0"/>
+    <!-- A 1024 shadow map: on Mesa's CPU rasteriser MuJoCo's defaults (4x MSAA, 4096 shadow
+         map) cost 80-90 ms a frame.  offsamples is SimConfig.msaa_samples (default 4: without
+         anti-aliasing an edge square to the pixel grid jumps from pixel to pixel, and the fine
+         stage's z sticks for millimetres; docs/benchmarks.md).  ~35 ms a frame (bench-sim). -->
+    <quality shadowsize="1024" offsamples="4"/>
     <global offwidth="480" offheight="360" fovy="45"/>
     <headlight ambient="0.22 0.22 0.22" diffuse="0.15 0.15 0.15" specular="0 0 0"/>
     <map znear="0.005" zfar="10"/>
