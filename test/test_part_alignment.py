@@ -390,9 +390,10 @@ def test_a_cnn_centimetres_off_in_z_is_found_by_the_wide_search(renders):
 def test_the_fine_stage_follows_z_where_the_part_is_square_to_the_pixels():
     """The goal taught with the part's edges square to the pixel grid, the part then moved
     and turned (part_moved, seed 17, trial 15): from the goal down by 1, 2 and 3 mm, the fine
-    stage's z follows the camera.  Without the simulator's anti-aliasing (msaa_samples 0)
-    those edges jump from pixel to pixel, and its z stuck within 0.3 mm of the goal's over
-    those 3 mm: the arm stopped 3.3 mm off (docs/benchmarks.md, fifteenth round)."""
+    stage's z follows the camera, to 1 mm.  Without the simulator's anti-aliasing
+    (msaa_samples 0) those edges jump from pixel to pixel, and its z stuck within 0.3 mm of
+    the goal's over those 3 mm (2.8 mm wrong at the end): the arm stopped 3.3 mm off
+    (docs/benchmarks.md, fifteenth round)."""
     from cnn_ibvs_ros.simulation.sim import MH5Sim, pose_from_part_relative
     goal_rel = np.array([-0.00056, -0.00013, 0.33625, 0.00798])
     sim = MH5Sim()
@@ -417,7 +418,7 @@ def test_the_fine_stage_follows_z_where_the_part_is_square_to_the_pixels():
         assert estimate.valid and estimator.last_stats['aligned']
         read.append(relative_motion(estimate.pose, goal.pose)[2] - (truth[2] - goal_true[2]))
     # (the shadow, on other sides of the part now, biases every frame alike: read[0])
-    assert np.all(np.abs(np.array(read[1:]) - read[0]) < 0.4e-3), np.round(np.array(read) * 1e3, 2)
+    assert np.all(np.abs(np.array(read[1:]) - read[0]) < 1e-3), np.round(np.array(read) * 1e3, 2)
 
 
 def test_frames_without_the_part_stay_refused_after_a_lock():

@@ -22,9 +22,9 @@
 
   <visual>
     <!-- A 1024 shadow map: on Mesa's CPU rasteriser MuJoCo's defaults (4x MSAA, 4096 shadow
-         map) cost 80-90 ms a frame.  offsamples is SimConfig.msaa_samples (default 4: without
+         map) cost 60-90 ms a frame.  offsamples is SimConfig.msaa_samples (default 4: without
          anti-aliasing an edge square to the pixel grid jumps from pixel to pixel, and the fine
-         stage's z sticks for millimetres; docs/benchmarks.md).  ~35 ms a frame (bench-sim). -->
+         stage's z sticks for millimetres; docs/benchmarks.md).  26-36 ms a frame (bench-sim). -->
     <quality shadowsize="1024" offsamples="4"/>
     <global offwidth="480" offheight="360" fovy="45"/>
     <headlight ambient="0.22 0.22 0.22" diffuse="0.15 0.15 0.15" specular="0 0 0"/>
