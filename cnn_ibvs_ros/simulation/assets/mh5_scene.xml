@@ -22,10 +22,11 @@
 
   <visual>
     <!-- A 1024 shadow map: on Mesa's CPU rasteriser MuJoCo's defaults (4x MSAA, 4096 shadow
-         map) cost 60-90 ms a frame.  offsamples is SimConfig.msaa_samples (default 4: without
-         anti-aliasing an edge square to the pixel grid jumps from pixel to pixel, and the fine
-         stage's z sticks for millimetres; docs/benchmarks.md).  26-36 ms a frame (bench-sim). -->
-    <quality shadowsize="1024" offsamples="4"/>
+         map) cost 60-90 ms a frame.  The multisampling is not set here: MH5Sim sets it from
+         SimConfig.msaa_samples (default 4: without anti-aliasing an edge square to the pixel
+         grid jumps from pixel to pixel, and the fine stage's z sticks for millimetres;
+         docs/benchmarks.md).  26-36 ms a frame (bench-sim). -->
+    <quality shadowsize="1024"/>
     <global offwidth="480" offheight="360" fovy="45"/>
     <headlight ambient="0.22 0.22 0.22" diffuse="0.15 0.15 0.15" specular="0 0 0"/>
     <map znear="0.005" zfar="10"/>
