@@ -241,6 +241,26 @@ def test_train_crop_writes_a_crop_stage_checkpoint(crop_data, tmp_path, capsys):
     assert '--garbage must be in [0, 1)' in capsys.readouterr().err
 
 
+def test_train_crop_can_start_from_a_crop_checkpoint(crop_data, tmp_path, capsys):
+    """``train-crop --init``: the weights are the checkpoint's (a learning rate of ~0 leaves
+    them so), its path is recorded; a first-network checkpoint is refused with what differs."""
+    from cnn_ibvs_ros.learning.checkpoint import load_checkpoint
+    first, tuned = tmp_path / 'first.pt', tmp_path / 'tuned.pt'
+    common = ['train-crop', '--dataset', str(crop_data), '--epochs', '1', '--batch-size', '8',
+              '--threads', '1', '--device', 'cpu', '--no-plot']
+    assert cli.main([*common, '--out', str(first)]) == 0
+    assert cli.main([*common, '--out', str(tuned), '--init', str(first), '--lr', '1e-12']) == 0
+    (before, _), (after, info) = (load_checkpoint(path) for path in (first, tuned))
+    for (name, a), b in zip(before.stream.named_parameters(), after.stream.parameters()):
+        torch.testing.assert_close(a, b, atol=1e-6, rtol=0, msg=name)
+    assert info['metadata']['training']['init'] == str(first)
+    capsys.readouterr()
+    assert cli.main([*common, '--out', str(tmp_path / 'refused.pt'),
+                     '--init', str(DEFAULT_MODEL_PATH)]) == 1
+    assert 'its preset default differs' in capsys.readouterr().err
+    assert not (tmp_path / 'refused.pt').exists()
+
+
 def test_the_crop_preset_is_not_a_first_stage_preset(capsys):
     with pytest.raises(SystemExit):
         cli.main(['train', '--dataset', 'x', '--preset', 'crop'])

@@ -12,7 +12,9 @@ crops are cached in the dataset's ``cache/`` (keyed by the seed).
 The recipe is the first network's: AdamW with a OneCycle schedule, photometric jitter, half
 turns (the crop and its labels turned), synthetic garbage frames as extra negatives; a seeded
 5 % of the images (all their crops) is held out, and the checkpoint with the lowest validation
-loss is kept, with its validation MAE decoded to part-frame poses (mm / deg).  Runs unchanged
+loss is kept, with its validation MAE decoded to part-frame poses (mm / deg).  ``--init``
+starts from a crop checkpoint's weights (fine-tuning, e.g. the shipped crop stage on renders of
+another camera), as ``cnn_ibvs train --init``.  Runs unchanged
 under ``torchrun --nproc_per_node N``, as ``cnn_ibvs train``.
 """
 import math
@@ -36,7 +38,7 @@ from cnn_ibvs_ros.learning.network import VALIDITY_OUTPUT, build_network, prepro
 from cnn_ibvs_ros.learning.normalization import PoseNormalizer
 from cnn_ibvs_ros.learning.training import (
     GARBAGE_FRACTION, VAL_FRACTION, VALIDITY_WEIGHT, Distributed, TrainingLog, augment,
-    make_optimizer, open_datasets, split_indices)
+    load_initial_weights, make_optimizer, open_datasets, split_indices)
 
 CROPS_PER_IMAGE = 2
 RECIPE = {'optimizer': 'adamw', 'lr': 3e-3, 'weight_decay': 1e-4, 'batch_size': 64,
@@ -127,12 +129,12 @@ def _validate(network, crops, labels, valid, windows, poses, intrinsics, device)
 
 
 def train_crop_stage(dataset_dirs, out, seed=0, device='auto', progress=True, plot=True,
-                     garbage=GARBAGE_FRACTION, **recipe_overrides):
+                     garbage=GARBAGE_FRACTION, init=None, **recipe_overrides):
     """Train the crop network on part datasets; write the best checkpoint to ``out``.
 
-    ``recipe_overrides`` replace entries of :data:`RECIPE` (None values are ignored).  Returns
-    a summary dict (best epoch, validation metrics, timings, paths); under torchrun only rank
-    0 returns one.
+    ``init``: a crop checkpoint whose weights the network starts from.  ``recipe_overrides``
+    replace entries of :data:`RECIPE` (None values are ignored).  Returns a summary dict (best
+    epoch, validation metrics, timings, paths); under torchrun only rank 0 returns one.
     """
     from tqdm import tqdm
     recipe = dict(RECIPE, **{k: v for k, v in recipe_overrides.items() if v is not None})
@@ -146,6 +148,9 @@ def train_crop_stage(dataset_dirs, out, seed=0, device='auto', progress=True, pl
     dist = Distributed(resolve_device(device))
     progress = progress and dist.main
     torch.manual_seed(seed)
+    network = build_network('crop', head='part')
+    if init is not None:
+        load_initial_weights(network, PoseNormalizer(LABEL_RANGES), init, 'crop')
     rng = np.random.default_rng([seed, dist.rank])
     parts = [dataset_crops(d, seed, progress) for d in datasets]
     offsets = np.cumsum([0] + [len(d) for d in datasets])[:-1]
@@ -163,7 +168,7 @@ def train_crop_stage(dataset_dirs, out, seed=0, device='auto', progress=True, pl
                          f'({len(val_images)} images) or the rest holds no crop of a part in '
                          f'view; collect more')
 
-    network = build_network('crop', head='part').to(dist.device)
+    network = network.to(dist.device)
     stream = dist.wrap(network)
     batch_size = max(1, recipe['batch_size'] // dist.world)
     steps = math.ceil(len(dist.share(train_idx)) / batch_size)
@@ -196,8 +201,10 @@ def train_crop_stage(dataset_dirs, out, seed=0, device='auto', progress=True, pl
             bar.set_postfix_str(log.record(
                 epoch, train_loss, val_loss, stats, checks, optimizer.param_groups[0]['lr'],
                 lambda best: save_checkpoint(log.out, network, PoseNormalizer(LABEL_RANGES),
-                                             _metadata(datasets, seed, recipe, dist, best,
-                                                       train_loss, len(train_idx)))))
+                                             _metadata(datasets, seed,
+                                                       dict(recipe, init=init and str(init)),
+                                                       dist, best, train_loss,
+                                                       len(train_idx)))))
         dist.barrier()
     bar.close()
     dist.close()
@@ -240,6 +247,8 @@ def add_arguments(parser):
                         help='share of synthetic garbage frames per batch (default %(default)s)')
     parser.add_argument('--seed', type=int, default=0,
                         help='seed of the crops, split, init and shuffling (default: 0)')
+    parser.add_argument('--init', type=Path, default=None,
+                        help="start from this crop checkpoint's weights (fine-tuning)")
     add_torch_arguments(parser)
     parser.add_argument('--no-plot', action='store_true', help='skip the loss-curve PNG')
 
@@ -250,7 +259,7 @@ def run(args):
         if not 0.0 <= args.garbage < 1.0:
             raise ValueError(f'--garbage must be in [0, 1), got {args.garbage}')
         result = train_crop_stage(args.dataset, args.out, seed=args.seed, device=args.device,
-                                  plot=not args.no_plot, garbage=args.garbage,
+                                  plot=not args.no_plot, garbage=args.garbage, init=args.init,
                                   epochs=args.epochs, batch_size=args.batch_size, lr=args.lr)
     except (ValueError, DatasetError) as exc:
         print(f'error: {exc}', file=sys.stderr)

@@ -336,7 +336,7 @@ def train(dataset_dir, out, preset='default', samples=None, val=None, seed=0, de
     network = build_network(preset, head=head)
     normalizer = PoseNormalizer(data.pose_ranges)
     if init is not None:
-        _load_initial_weights(network, normalizer, init, preset)
+        load_initial_weights(network, normalizer, init, preset)
     model = TwoStreamNet(network, normalizer).to(device)
     stream = dist.wrap(network)
     images = np.concatenate([d.images(resize_images, network.input_size, progress=progress)
@@ -403,8 +403,9 @@ def train(dataset_dir, out, preset='default', samples=None, val=None, seed=0, de
                 val_samples=val_count)
 
 
-def _load_initial_weights(network, normalizer, path, preset):
-    """Copy a checkpoint's weights into ``network``; ValueError if it is another network."""
+def load_initial_weights(network, normalizer, path, preset):
+    """Copy a checkpoint's weights into ``network`` (``--init``); ValueError if it is another
+    network (preset, layers or pose ranges)."""
     from cnn_ibvs_ros.learning.checkpoint import CheckpointError, load_checkpoint
     try:
         model, info = load_checkpoint(path)
