@@ -97,18 +97,19 @@ class CameraKinematics:
         jjt = j @ j.T + (self.damping ** 2) * np.eye(6)
         return j.T @ np.linalg.solve(jjt, twist)
 
-    def joint_velocity(self, q, linear, wz, dt):
+    def joint_velocity(self, q, linear, wz, dt, frame=None):
         """Joint velocities realising a camera twist (linear xyz, wz) while holding it level.
 
         Damped least squares on the full 6-D twist whose roll/pitch part corrects any tilt
         back to straight down.  Joints that would cross a position limit within ``dt`` are
         frozen and the solve is repeated without them; the result is scaled down uniformly
-        (direction kept) to respect every joint's speed limit.
+        (direction kept) to respect every joint's speed limit.  ``frame``: what
+        ``site_frame(q)`` just returned, with no other kinematics call since (spares a pass).
         """
-        _, rot = self.site_frame(q)
+        _, rot = self.site_frame(q) if frame is None else frame
         tilt_fix = self.tilt_gain * _cross(rot[:, 2], DOWN)
         twist = np.concatenate([linear, [tilt_fix[0], tilt_fix[1], wz]])
-        jac = self.jacobian()     # (at q, set just above)
+        jac = self.jacobian()     # (at q: set by site_frame(q))
         free = np.ones(6)
         for _ in range(3):
             qdot = self._dls(jac, twist, free)

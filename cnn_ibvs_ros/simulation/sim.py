@@ -392,9 +392,10 @@ class MH5Sim:
                 self._command = np.zeros(4)
                 self._expires_at = None
             q = self._q_ref
-            pos = self.kin.site_frame(q)[0]
+            frame = self.kin.site_frame(q)
+            pos = frame[0]
             linear = self._limit_to_workspace(pos, self._command[:3])
-            qdot = self.kin.joint_velocity(q, linear, self._command[3], dt)
+            qdot = self.kin.joint_velocity(q, linear, self._command[3], dt, frame=frame)
             qdot *= self._workspace_fraction(pos, self.kin.site_frame(q + qdot * dt)[0])
             self._q_ref = np.clip(q + qdot * dt, self.kin.limits.lower, self.kin.limits.upper)
             self.data.ctrl[self._pos_act] = self._q_ref
