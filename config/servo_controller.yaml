@@ -33,7 +33,8 @@
     command_frame: camera_optical_frame
     delay_compensation: true   # predict the pose forward from the image stamp
     # After a refused jump, this many agreeing estimates of the still arm become the new reference
-    # (0 = never: use 0 with an estimator that cannot mark garbage invalid, e.g. base-frame models).
+    # (0 = never: use 0 with an estimator that cannot mark garbage invalid, e.g. base-frame models);
+    # never where the jump is beyond 4 sigmas of both estimates' variances (docs/safety.md).
     reanchor_after: 3
     watchdog_rate: 20.0        # Hz of wall time (>= 2 / input_timeout)
     hardware_id: mh5           # hardware_id of the diagnostics status

@@ -246,6 +246,30 @@ def test_agreeing_estimates_of_the_still_arm_become_the_new_reference_after_a_ju
     assert out.state is ServoState.SERVOING and out.velocity.any()
 
 
+def test_a_jump_between_two_sure_estimates_is_never_the_new_reference():
+    """Two estimates each sure to a millimetre that disagree by 25 mm: one of them is wrong.
+    Agreeing estimates of the still arm do not re-anchor (they do where the trusted one was
+    a coarse estimate, sigma 10 mm: its hand-over to a precise one, or of unknown variances:
+    None, or ROS's zero covariance); the arm moves again once estimates return near the
+    trusted one."""
+    sure = np.array([0.3e-3, 0.3e-3, 1e-3, 0.003]) ** 2
+    coarse = np.array([5e-3, 5e-3, 10e-3, 0.05]) ** 2
+    for reference, reanchors in ((sure, False), (coarse, True), (None, True),
+                                 (np.zeros(4), True)):
+        ctrl = make(jump_tolerance=(0.005, 0.005, 0.005, 0.05), gains=(10.0, 10.0, 10.0, 10.0))
+        feed(ctrl, 0.0, offset(dz=0.01), variances=reference)
+        feed(ctrl, 0.03, offset(dz=0.01), variances=reference)
+        outs = [feed(ctrl, 0.06 + 0.03 * k, offset(dz=0.035), variances=sure) for k in range(6)]
+        if reanchors:
+            assert outs[2].state is ServoState.SERVOING and outs[2].velocity.any()
+            continue
+        assert {out.state for out in outs} == {ServoState.UNTRUSTED}
+        assert not any(out.velocity.any() for out in outs)
+        assert "one of them is wrong" in outs[-1].reason
+        out = feed(ctrl, 0.3, offset(dz=0.0102), variances=sure)    # back near the trusted one
+        assert out.state is ServoState.SERVOING and out.velocity.any()
+
+
 def test_motion_the_commands_explain_is_trusted():
     ctrl = make(jump_tolerance=(0.002, 0.002, 0.002, 0.05), gains=(10.0, 10.0, 10.0, 10.0))
     pose, t = offset(0.05), 0.0

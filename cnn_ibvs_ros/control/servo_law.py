@@ -31,7 +31,11 @@ time once that clock has not advanced for ``input_timeout``:
   frame than the goal, outside the trusted range, older than the one before (out of order), or
   a jump from the last trusted estimate larger than the commanded motion explains.  Recovers by
   itself when trusted estimates return, or when ``reanchor_after`` estimates of the still arm
-  agree (a new reference, as two do after enable); convergence is counted afresh.
+  agree (a new reference, as two do after enable); convergence is counted afresh.  A jump
+  that the two estimates' own variances cannot explain either (beyond ``JUMP_SIGMAS`` sigmas
+  of both: two estimates each sure to a millimetre that disagree by centimetres) is never
+  re-anchored on: one of them is wrong and nothing tells which, so the arm stays still until
+  estimates return near the last trusted one, or until re-enable.
 * ``fault``       -- latched: input lost, goal gone, the clock or the image stamps jumped back
   (image stamps by more than ``input_timeout``), or the estimate source restarted, after motion
   was commanded.  Stays until :meth:`set_enabled`.
@@ -70,6 +74,11 @@ MAX_JUMP_TOLERANCE = (0.05, 0.05, 0.05, math.radians(30.0))   # wider switches t
 COMMAND_FRAMES = (CAMERA_FRAME, BASE_FRAME)
 CONFIRM_CANDIDATES = 5       # estimates kept while waiting for two that agree (after enable)
 MAX_REANCHOR = 10            # reanchor_after above this is as good as off
+# A refused jump beyond the commanded motion by more than this many sigmas of both estimates'
+# variances (sqrt(var_trusted + var_new)) is a contradiction, never a new reference.  (The fine
+# stage, sigma 1 mm in z: 5.7 mm beyond the allowance; a coarse estimate, sigma >= 5 mm in z:
+# 20 mm and more, its hand-over to the fine stage.)
+JUMP_SIGMAS = 4.0
 CONFIRMING = 'enabled, waiting for two current pose estimates that agree'
 
 
@@ -135,9 +144,10 @@ class ServoConfig:
     reference_frame: the frame estimates and goal must be in ('' = any, as long as they agree).
     command_frame: ``camera_optical_frame`` or ``base_link`` (needs reference_frame base_link).
     reanchor_after: after a refused jump, this many agreeing estimates of the still arm become
-        the new reference (as two do after enable); 0 = never (a jump then holds the arm until
-        estimates return near the old reference or until re-enable).  Use 0 with an estimator
-        that cannot mark garbage invalid: such frames can agree with each other.
+        the new reference (as two do after enable), unless the jump is beyond ``JUMP_SIGMAS``
+        of both estimates' variances; 0 = never (a jump then holds the arm until estimates
+        return near the old reference or until re-enable).  Use 0 with an estimator that
+        cannot mark garbage invalid: such frames can agree with each other.
     delay_compensation: predict the pose forward from the image stamp with the commands sent
         since (see the module docstring).
 
@@ -248,6 +258,16 @@ def format_pose(pose):
     return f'x {x:.4f} m, y {y:.4f} m, z {z:.4f} m, rz {math.degrees(rz):.2f} deg'
 
 
+def _joint_sigma(*variances):
+    """sqrt of the summed per-axis variances of estimates; infinite where one is unknown
+    (None, or a variance that is not finite and positive: ROS's zero covariance)."""
+    if any(v is None for v in variances):
+        return np.full(4, np.inf)
+    known = [np.asarray(v, float) for v in variances]
+    known = [np.where(np.isfinite(v) & (v > 0.0), v, np.inf) for v in known]
+    return np.sqrt(np.sum(known, axis=0))
+
+
 @dataclasses.dataclass(frozen=True)
 class Sample:
     """One current estimate as the controller receives it.
@@ -303,7 +323,7 @@ class ServoController:
         self._clock_moved = None        # wall time the node's clock last advanced
         self._last_stamp = None         # image stamp of the latest sample
         self._untrusted = ''            # why the latest sample is refused ('' = trusted)
-        self._trusted = None            # (pose, time) of the last trusted sample
+        self._trusted = None            # (pose, time, variances) of the last trusted sample
         self._candidates = []           # recent estimates while none is trusted yet
         self._jumped = []               # consecutive estimates refused as jumps, arm still
         self._commands = []             # (ros time, velocity) sent, oldest first
@@ -460,7 +480,7 @@ class ServoController:
         self._arrival = (now, ros_now)
         self._untrusted = (out_of_order or self._distrust(self._sample)) if self._enabled else ''
         if not self._untrusted:
-            self._trusted = (pose, image_time)
+            self._trusted = (pose, image_time, sample.variances)
             self._jumped = []
 
     def _distrust(self, sample):
@@ -483,18 +503,26 @@ class ServoController:
                     f'{format_pose(pose)}')
         if self._trusted is None:
             return self._confirm(pose)
-        ref_pose, ref_time = self._trusted
+        ref_pose, ref_time, ref_variances = self._trusted
         moved, peak = self._motion(ref_time, sample.image_time)
         deviation = np.abs(pose_error(pose, ref_pose + moved))
         allowed = np.array(cfg.jump_tolerance) + peak / cfg.estimate_rate
         if np.any(deviation > allowed):
-            if self._reanchor(pose):
+            sigma = _joint_sigma(ref_variances, sample.variances)
+            contradiction = bool(np.any(deviation - allowed > JUMP_SIGMAS * sigma))
+            if contradiction:
+                self._jumped = []
+            elif self._reanchor(pose):
                 return ''
-            return (f'estimate jumped {format_error(deviation)} from the last trusted one '
-                    f'beyond the commanded motion (allowed {format_error(allowed)}); waiting '
-                    f'for estimates near it' + (f', or {self.config.reanchor_after} agreeing ones '
-                                                f'of the still arm' if self.config.reanchor_after
-                                                else ', or re-enable'))
+            why = (f'estimate jumped {format_error(deviation)} from the last trusted one '
+                   f'beyond the commanded motion (allowed {format_error(allowed)})')
+            if contradiction:
+                return (f'{why}, more than both estimates\' variances explain (sigma '
+                        f'{format_error(sigma)}): one of them is wrong; waiting for estimates '
+                        f'near the trusted one, or re-enable')
+            return (f'{why}; waiting for estimates near it' + (
+                f', or {self.config.reanchor_after} agreeing ones of the still arm'
+                if self.config.reanchor_after else ', or re-enable'))
         return ''
 
     def _reanchor(self, pose):

@@ -106,7 +106,8 @@ def _parameter_table():
          'predict the pose forward from the image stamp with the commands sent since'),
         ('reanchor_after', cfg.reanchor_after,
          'after a refused jump, this many agreeing estimates of the still arm become the new '
-         'reference; 0 = never (for estimators that cannot mark garbage invalid); 0 or 2..10'),
+         'reference, unless the jump is beyond 4 sigmas of both estimates\' variances; 0 = '
+         'never (for estimators that cannot mark garbage invalid); 0 or 2..10'),
         ('watchdog_rate', 20.0, 'rate (Hz of wall time, 2 / input_timeout .. 1000) of the '
          'input watchdog'),
         ('hardware_id', 'mh5', 'hardware_id of the diagnostics status (the arm it drives)'),
