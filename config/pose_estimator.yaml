@@ -21,6 +21,11 @@
                             # the estimated pose, lies within 1 px of an image edge (or the part turned
                             # end for end fits better); a registration not bound to the network must
                             # fit 0.15 more; 0 = no check (docs/learning.md)
+    max_height_error: 0.005 # method cnn_aligned: z is the arm's height change since the goal image
+                            # (joint_states + robot_description), and the images must agree with it
+                            # within this (m); the part rests on the platform it was taught on;
+                            # 0 = not used (z from the images alone)
+    camera_link: camera_optical_frame  # the camera's link in robot_description
     method: cnn_aligned     # cnn (the network alone; the node's default, any model) | cnn_aligned
                             # (the network refined by edge registration; part-relative models,
                             # as the shipped one) | orb (classical baseline: ORB + RANSAC vs the goal image)

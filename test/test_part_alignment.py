@@ -101,6 +101,34 @@ def test_alignment_recovers_the_motion_the_cnn_gets_wrong(renders):
         assert estimate.valid and estimate.frame == PART_FRAME
 
 
+def test_the_arms_height_decides_z(renders):
+    """Given the arm's height change since the goal, a registration that changes the standoff
+    otherwise does not count, the coarse stage's z is replaced by the arm's, and a coarse
+    estimate further off than COARSE_HEIGHT_SIGMAS of its z variance goes out invalid."""
+    (goal_img, cur_img), (goal_true, cur_true) = renders
+    true_change = cur_true[2] - goal_true[2]
+    cnn_error = np.array([0.001, -0.001, 0.012, math.radians(1.0)])      # sigma_z 10 mm
+    cnn = StubCNN()
+    cnn.poses = [(goal_true, True)] + [(cur_true + cnn_error, True)] * 3
+    estimator = PartAlignedEstimator(cnn)
+    goal = estimator.estimate_goal(goal_img)
+    estimate = estimator.estimate(cur_img, true_change)       # the arm agrees: aligned,
+    assert estimate.valid and estimator.last_stats['aligned']   # and z is the arm's
+    assert estimate.pose[2] == pytest.approx(goal.pose[2] + true_change, abs=1e-12)
+    assert np.all(np.abs(_motion_error(estimate, goal, cur_true, goal_true)[:2]) < 0.5e-3)
+    estimator._track = None
+    estimate = estimator.estimate(cur_img, true_change + 0.008)   # the arm says 8 mm more
+    assert not estimator.last_stats['aligned']                # the part's true scale refused
+    assert estimate.pose[2] == pytest.approx(goal.pose[2] + true_change + 0.008)
+    estimator.max_height_error = 0.0                          # off: the arm is not used
+    estimate = estimator.estimate(cur_img, true_change + 0.008)
+    assert estimator.last_stats['aligned']
+    cnn.poses = [(cur_true + [0.0, 0.0, 0.07, 0.0], True)]    # 7 sigmas off the arm's
+    estimator.max_height_error, estimator._track = 0.005, None
+    estimate = estimator.estimate(cur_img, true_change)
+    assert not estimate.valid and "off the arm's" in estimate.reason, estimate.reason
+
+
 def test_the_goal_is_refined_by_the_part_outline(renders):
     """The CNN's goal pose, typically wrong by mm, comes back fitted to the part's outline."""
     (goal_img, _), (goal_true, _) = renders

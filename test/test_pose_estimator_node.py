@@ -496,3 +496,59 @@ def test_cnn_aligned_needs_a_part_relative_model(make_harness, sure_model_path):
     assert h.trigger('capture_goal').success
     msg = h.estimate_for(rgb_to_image_msg(CURRENT, stamp(2)))
     assert pose_cov_stamped_to_estimate(msg)[1]             # no check: valid, as the CNN says
+
+
+def test_cnn_aligned_gets_the_arms_height_change_at_each_frames_stamp(make_harness,
+                                                                      sure_model_path):
+    """robot_description + joint_states -> the camera's height; the goal image's stamp and
+    each frame's give the change the fine stage checks z against (diagnostics show it)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+    from cnn_ibvs_ros.simulation.urdf_kinematics import UrdfModel, urdf_path
+    urdf = urdf_path().read_text()
+    model = UrdfModel(urdf)
+    h = make_harness(model=sure_model_path, method='cnn_aligned')
+    fine = h.node._estimators['cnn_aligned']
+    seen, estimate = [], fine.estimate
+    fine.estimate = lambda image, change=None: seen.append(change) or estimate(image, change)
+    statuses = []
+    h.tester.create_subscription(
+        DiagnosticArray, '/diagnostics',
+        lambda m: statuses.extend(s for s in m.status if s.name.endswith(': estimator')), 10)
+    h.estimate_for(rgb_to_image_msg(GOAL, stamp(1)))
+    assert seen[-1] is None                        # no robot_description, no joint_states yet
+    h.tester.create_publisher(String, 'robot_description', LATCHED_QOS).publish(String(data=urdf))
+    joints = h.tester.create_publisher(JointState, 'joint_states', 10)
+    names = list(model.moving_joints)
+
+    def arm(q2):          # joint 2 (the shoulder) at q2, the others at 0
+        return {name: (q2 if i == 1 else 0.0) for i, name in enumerate(names)}
+
+    def height(q2):
+        return model.link_pose('camera_optical_frame', arm(q2))[2, 3]
+
+    def send_joints(t, q2):
+        msg = JointState(name=names, position=list(arm(q2).values()))
+        msg.header.stamp = Time(sec=int(t), nanosec=round((t % 1) * 1e9))
+        joints.publish(msg)
+    for t in (0.95, 1.05):    # the goal frame's stamp (1 s + 500 ns) lies between these
+        send_joints(t, 0.0)
+    assert h.spin_until(lambda: len(h.node._heights) == 2)
+    assert h.trigger('capture_goal').success
+    for t in (3.95, 4.05):
+        send_joints(t, 0.2)
+    assert h.spin_until(lambda: h.node._heights.at(4.0) is not None)
+    seen.clear()
+    h.estimate_for(rgb_to_image_msg(CURRENT, stamp(4)))
+    assert seen[-1] == pytest.approx(height(0.2) - height(0.0), abs=1e-6)
+    assert abs(seen[-1]) > 0.01
+
+    def shown():
+        return statuses and dict((v.key, v.value) for v in statuses[-1].values)[
+            'arm height'].endswith('mm since the goal')
+    assert h.spin_until(shown, timeout=5.0)
+    h.estimate_for(rgb_to_image_msg(CURRENT, stamp(9)))     # 5 s past the last joint state
+    assert seen[-1] is None
+    assert not h.set_param('max_height_error', 0.5).successful
+    assert h.set_param('max_height_error', 0.0).successful and fine.max_height_error == 0.0

@@ -54,6 +54,17 @@ and the registration with it, onto the part turned half or a quarter turn or ont
 16 % off, where the goal's points still find edges enough; the part's outline does not (it
 fits at the truth).
 Such a frame goes out invalid, saying why, and ends the lock: the arm does not move on it.
+
+The arm's height: given the change of the camera's height since the goal image from the arm's
+own kinematics (``height_change``; the part rests on the platform it was taught on, so that is
+the change of the standoff), z is known, the axis the images see worst: every valid estimate's
+z is the arm's (the goal's plus the change), and the images must agree with it.  A
+registration whose z differs from it by more than ``max_height_error`` does not count, tracked
+or acquired: a false lock a few per cent off in scale, which the outline check hardly sees,
+never forms.  The coarse stage's z is replaced by the arm's before the searches start from it,
+and a coarse estimate further off the arm's than :data:`COARSE_HEIGHT_SIGMAS` of its own z
+variance goes out invalid: it has not seen the part (under a new light the coarse stages can be
+confidently centimetres off in z, x, y and heading at once).
 """
 import dataclasses
 import math
@@ -103,6 +114,9 @@ CHECK_EVERY, TURNED_MARGIN = 3, 0.05
 # approaches under new lights (seed 17, 50 + 50), 4 of 230 right acquisitions (3 mm / 3 deg)
 # fitted less than 0.8, and 9 of the 12 wrong ones (most 5-10 mm off in z) 0.67-0.78.
 UNBOUND_MARGIN = 0.15
+# A coarse estimate further off the arm's height than this many sigmas of its own z variance is
+# invalid (the crop stage: sigma 5 mm, 30 mm; its z errors on evaluate's renders: p95 14 mm).
+COARSE_HEIGHT_SIGMAS = 6.0
 # Expected error of an aligned estimate (m, m, m, rad): its published variances.
 ALIGNED_SIGMA = np.array([0.3e-3, 0.3e-3, 1.0e-3, math.radians(0.2)])
 # Largest drop of the inlier fraction from the last acquisition that a tracked frame may show
@@ -205,12 +219,15 @@ class PartAlignedEstimator:
         noise, >= 0.86 among distractors, and under new lights 1 of 2603 had less than 0.65;
         of those 10 mm / 10 deg or more off, 13 of 15 had 0.35-0.64 (the other two were 10 mm
         off in z, which the outline hardly sees).
+    max_height_error: largest difference (m) between a registration's change of standoff
+        since the goal and the arm's ``height_change`` given to :meth:`estimate` that counts
+        (0 = the arm's height is not used).
     Every other attribute (``device``, ``input_size``, ``min_confidence``...) is the CNN's.
     """
 
     def __init__(self, cnn, intrinsics=None, min_inliers=0.5, min_outline_inliers=0.9,
                  max_correction=(0.02, 0.02, 0.06, math.radians(15.0)), pad_px=3,
-                 min_points=30, min_pose_outline=0.65):
+                 min_points=30, min_pose_outline=0.65, max_height_error=0.005):
         if cnn.reference_frame != PART_FRAME:
             raise ValueError(f"part alignment needs a part-relative model (frame '{PART_FRAME}'),"
                              f" got frame '{cnn.reference_frame}'")
@@ -219,6 +236,8 @@ class PartAlignedEstimator:
                 raise ValueError(f'{name} must be in (0, 1), got {value}')
         if not 0.0 <= min_pose_outline < 1.0:
             raise ValueError(f'min_pose_outline must be in [0, 1), got {min_pose_outline}')
+        if not (math.isfinite(max_height_error) and max_height_error >= 0.0):
+            raise ValueError(f'max_height_error must be >= 0 (m), got {max_height_error}')
         self.cnn = cnn
         self.intrinsics = dict(intrinsics) if intrinsics is not None else default_intrinsics()
         self.min_inliers = float(min_inliers)
@@ -227,6 +246,8 @@ class PartAlignedEstimator:
         self.pad_px = int(pad_px)
         self.min_points = int(min_points)
         self.min_pose_outline = float(min_pose_outline)
+        self.max_height_error = float(max_height_error)
+        self._height = None     # this frame's height change from the arm (m), None: unknown
         self._goal = None       # (CNN goal pose, edge points and normals (centred px), intrinsics)
         self._track = None      # the last two accepted warps (centred px; the first may be None)
         self._acquired_inliers = 0.0    # the inlier fraction of the last acquisition
@@ -304,11 +325,18 @@ class PartAlignedEstimator:
             return None
         return compose_motion(pose, motion), outline @ warp[:, :2].T + warp[:, 2], fit[1]
 
-    def estimate(self, image):
+    def estimate(self, image, height_change=None):
         """The CNN's estimate, refined by alignment when one counts (``last_stats`` says),
-        invalid where the part's outline does not fit the frame at its pose."""
+        invalid where the part's outline does not fit the frame at its pose.
+        ``height_change``: the camera's height now minus at the goal image (m), from the
+        arm's kinematics, or None (unknown; also ignored with ``max_height_error`` 0 and
+        without a goal the fine stage took); given, a valid estimate's z is the arm's."""
         t0 = time.perf_counter()
+        self._height = (float(height_change) if height_change is not None
+                        and self.max_height_error and self._goal is not None else None)
         estimate = self.checked(image, *self._estimate(image))
+        if self._height is not None and estimate.valid:
+            estimate = dataclasses.replace(estimate, pose=self._at_arm_z(estimate.pose))
         if self.last_stats['aligned']:          # (valid, aligned, checked)
             self._last_good, self._wide = self._track[1], None
         self.last_stats['seconds'] = time.perf_counter() - t0
@@ -385,9 +413,10 @@ class PartAlignedEstimator:
         if self._goal is None or self._camera(image.shape) != self._goal[3]:
             self._track = None     # (another size than the goal's: no alignment)
             return estimate, None
+        estimate, coarse_pose = self._at_arm_height(estimate)
         if not estimate.valid:
             self._track = None
-            return self._recover(image, near) or (estimate, None)
+            return self._recover(image, near, coarse_pose) or (estimate, None)
         goal_pose, points, normals, k = self._goal
         if tracked and near is None:
             best = self._track_frame(image)
@@ -408,6 +437,34 @@ class PartAlignedEstimator:
         motion = motion_from_warp(best[0], goal_pose[2], k['fx'])
         return Estimate(compose_motion(goal_pose, motion), True, estimate.confidence,
                         PART_FRAME, ALIGNED_SIGMA ** 2), best[3]
+
+    def _at_arm_height(self, estimate):
+        """(A valid coarse ``estimate`` with its z replaced by the arm's (the goal's plus the
+        height change), None), or (the same marked invalid, its pose at the arm's height: the
+        wide search may still start there) where it is more than :data:`COARSE_HEIGHT_SIGMAS`
+        of its z variance off it; (``estimate``, None) where the arm's height is unknown."""
+        if self._height is None or not estimate.valid:
+            return estimate, None
+        pose = self._at_arm_z(estimate.pose)
+        off = float(estimate.pose[2]) - pose[2]
+        sigma = math.sqrt(float(estimate.variances[2]))
+        if math.isfinite(sigma) and sigma > 0.0 and abs(off) > COARSE_HEIGHT_SIGMAS * sigma:
+            return dataclasses.replace(estimate, valid=False, reason=(
+                f"the coarse stage's standoff is {1e3 * off:+.0f} mm off the arm's (more than "
+                f'{COARSE_HEIGHT_SIGMAS:g} sigmas of {1e3 * sigma:.1f} mm): it has not seen '
+                'the part')), pose
+        return dataclasses.replace(estimate, pose=pose), None
+
+    def _at_arm_z(self, pose):
+        """``pose`` with z at the arm's height: the goal's plus the height change."""
+        pose = np.array(pose, float)
+        pose[2] = self._goal[0][2] + self._height
+        return pose
+
+    def _height_agrees(self, motion):
+        """Whether a registration's ``motion`` changes the standoff as the arm did (within
+        ``max_height_error``; True where the arm's height is unknown)."""
+        return self._height is None or abs(motion[2] - self._height) <= self.max_height_error
 
     def _helper(self):
         if self._pool is None:
@@ -471,7 +528,9 @@ class PartAlignedEstimator:
         takes several frames' time, and the frames go on meanwhile (refused: the arm stands
         still).  Started from this frame where none runs; once it has found a registration
         that passes the check, the search from that warp on this frame (the part has not moved
-        relative to the still camera), or None until then and where it found none."""
+        relative to the still camera), or None until then and where it found none.  (The
+        search filters by the arm's height of the frame at hand, the still arm's; what it
+        found counts only after the search on this frame, filtered by this frame's.)"""
         if self._wide is None:
             if self._searcher is None:     # (at normal priority, under a real-time node)
                 self._searcher = ThreadPoolExecutor(
@@ -557,8 +616,10 @@ class PartAlignedEstimator:
         found = []
         for warp, pyramid, settle, cnn_motion in tries:
             result = register(points, normals, pyramid, warp, *settle)
-            if result is not None and (cnn_motion is None or self._agrees(
-                    motion_from_warp(result[0], goal_pose[2], k['fx']), cnn_motion)):
+            motion = None if result is None else motion_from_warp(result[0], goal_pose[2],
+                                                                  k['fx'])
+            if result is not None and self._height_agrees(motion) and (
+                    cnn_motion is None or self._agrees(motion, cnn_motion)):
                 unbound = cnn_motion is None and check is not None    # (not a tracked frame)
                 found.append((result + (None,), UNBOUND_MARGIN if unbound else 0.0))
         found.sort(key=lambda entry: -entry[0][1])

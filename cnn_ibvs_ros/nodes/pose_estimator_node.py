@@ -11,6 +11,15 @@ estimate is invalid is refused.  ``~/clear_goal`` drops it and publishes an all-
 ``pose_estimate/goal`` (latched), which consumers read as "no goal"; so does every start-up, so
 a restarted estimator never leaves an old goal in force.
 
+The arm's height (method ``cnn_aligned``): from ``joint_states`` and ``robot_description``
+(the URDF, latched, as robot_state_publisher sends it) the node knows the height of
+``camera_link`` in the arm's base at each joint state, and at a goal image's stamp; each frame
+gets the change since the goal at its own stamp: a valid estimate's z is the goal's plus that
+change, and the images must agree with it (``max_height_error``;
+:mod:`cnn_ibvs_ros.learning.part_alignment`).  The part must rest on
+the platform it was taught on.  Without either topic, or for a goal from a file, the estimates
+go out as before and diagnostics say why the height is unknown.
+
 Threading: subscription callbacks only store the newest message; one worker thread decodes,
 runs torch and publishes (the fine stage registers a tracked frame on a helper thread of its own
 meanwhile, without torch).  A frame arriving while the worker is busy replaces the pending one
@@ -29,7 +38,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import Image, JointState
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from cnn_ibvs_ros.nodes.node_main import run_node
@@ -40,7 +50,9 @@ from cnn_ibvs_ros.learning.part_alignment import PartAlignedEstimator
 from cnn_ibvs_ros.learning.part_gate import PartGatedEstimator
 from cnn_ibvs_ros.core.estimate import CAMERA_FRAME, PART_FRAME
 from cnn_ibvs_ros.simulation.tf_frames import estimated_part_transform
+from cnn_ibvs_ros.simulation.urdf_kinematics import UrdfModel
 from cnn_ibvs_ros.core.frame_gaps import FrameGapDetector
+from cnn_ibvs_ros.core.height_history import HeightHistory
 from cnn_ibvs_ros.core.realtime import DEFAULT_PRIORITY, MAX_PRIORITY, check_priority
 from cnn_ibvs_ros.core.timing import StageTimes
 from cnn_ibvs_ros.nodes.image_conversion import (ImageConversionError, WarningThrottle, image_msg_to_rgb,
@@ -55,6 +67,7 @@ CROP_STAGE_OFF = 'none'     # crop_model_path: no crop stage
 GOAL_WAIT_S = 30.0
 DIAGNOSTICS_PERIOD = 1.0    # s of wall time, as diagnostic_updater          # how long ~/capture_goal waits for the goal's estimate
 WARN_THROTTLE_S = 5.0
+MAX_HEIGHT_ERROR = 0.05     # m: max_height_error above this checks nothing the outline does not
 
 IMAGE_QOS = QoSProfile(
     history=qos_profile_sensor_data.history, depth=1,
@@ -99,6 +112,9 @@ class PoseEstimatorNode(Node):
         min_pose_outline = self.get_parameter('min_pose_outline').value
         if not 0.0 <= min_pose_outline < 1.0:
             raise ValueError(f'parameter min_pose_outline={min_pose_outline}: must be in [0, 1)')
+        problem = _height_error_problem(self.get_parameter('max_height_error').value)
+        if problem:
+            raise ValueError(f'parameter {problem}')
         self._lock = threading.Lock()
         self._stopping = False
         self._latest = None          # newest camera frame (for ~/capture_goal)
@@ -113,6 +129,10 @@ class PoseEstimatorNode(Node):
         self._gaps = FrameGapDetector()
         self._last_estimate = None   # the latest Estimate, for diagnostics
         self._last_outline = None    # cnn_aligned: its outline check's fraction on that frame
+        self._heights = HeightHistory()   # the camera's height in the arm's base (joint_states)
+        self._kinematics = None      # the URDF model from robot_description
+        self._goal_height = None     # the camera's height at the goal image, None: unknown
+        self._last_height_change = None   # the latest frame's (diagnostics)
         self._reported_missing = 0
         # The one thread that runs torch: it loads the model, then serves frames and goals.
         self._worker = ThreadPoolExecutor(
@@ -150,7 +170,8 @@ class PoseEstimatorNode(Node):
         self._estimators = {'cnn': coarse, 'orb': orb}
         if cnn.reference_frame == PART_FRAME:   # the fine stage needs the part's geometry
             self._estimators['cnn_aligned'] = PartAlignedEstimator(
-                coarse, min_pose_outline=min_pose_outline)
+                coarse, min_pose_outline=min_pose_outline,
+                max_height_error=self.get_parameter('max_height_error').value)
         if method not in self._estimators:
             self._worker.shutdown()
             raise ValueError(f"parameter method='{method}' needs a part-relative model; "
@@ -170,6 +191,8 @@ class PoseEstimatorNode(Node):
         self._image_sub = self.create_subscription(
             Image, 'camera/image_raw', self._on_image, IMAGE_QOS)
         self.create_subscription(Image, 'goal_image', self._on_goal_image, 1)
+        self.create_subscription(String, 'robot_description', self._on_description, LATCHED_QOS)
+        self.create_subscription(JointState, 'joint_states', self._on_joints, 10)
         self.create_service(Trigger, '~/capture_goal', self._on_capture_goal)
         self.create_service(Trigger, '~/clear_goal', self._on_clear_goal)
 
@@ -215,6 +238,16 @@ class PoseEstimatorNode(Node):
             'or where the part turned end for end fits better (a registration not bound to '
             'the network must fit 0.15 more); 0 = no check',
             ParameterType.PARAMETER_DOUBLE, True, 'in [0, 1)'))
+        self.declare_parameter('max_height_error', 0.005, desc(
+            "method cnn_aligned: where the arm's joint_states and robot_description give the "
+            "camera's height change since the goal image, a valid estimate's z is the goal's "
+            'plus that change, and a registration whose change of standoff differs from it by '
+            "more than this (m) does not count (the part rests on the platform it was taught "
+            "on); 0 = the arm's height is not used",
+            ParameterType.PARAMETER_DOUBLE, constraints=f'in [0, {MAX_HEIGHT_ERROR:g}] m'))
+        self.declare_parameter('camera_link', CAMERA_FRAME, desc(
+            "the camera's link in robot_description, whose height max_height_error uses",
+            string, read_only=True))
         self.declare_parameter('method', 'cnn', desc(
             'estimator: cnn (the network, part-relative), cnn_aligned (the network, refined by '
             "aligning the goal image's part with the current image; part-relative models) or orb "
@@ -249,6 +282,9 @@ class PoseEstimatorNode(Node):
             if param.name == 'orb_goal_depth' and not 0.05 < param.value <= 2.0:
                 return SetParametersResult(
                     successful=False, reason='orb_goal_depth must be in (0.05, 2] m')
+            if param.name == 'max_height_error' and _height_error_problem(param.value):
+                return SetParametersResult(
+                    successful=False, reason=_height_error_problem(param.value))
             if param.name == 'goal_image_path' and param.value:
                 try:
                     self._staged_goal = (param.value, load_image_file(param.value))
@@ -262,6 +298,8 @@ class PoseEstimatorNode(Node):
         for param in params:
             if param.name == 'orb_goal_depth':
                 self._worker.submit(self._estimators['orb'].set_goal_depth, param.value)
+            if param.name == 'max_height_error' and 'cnn_aligned' in self._estimators:
+                self._estimators['cnn_aligned'].max_height_error = param.value
             if param.name == 'method' and self._estimators[param.value] is not self._estimator:
                 self._worker.submit(self._switch_method, param.value).result()
         if self._staged_goal is not None:
@@ -294,7 +332,7 @@ class PoseEstimatorNode(Node):
         """Worker: decode the newest frame, estimate its pose, publish it."""
         with self._lock:
             (msg, arrival), self._pending = self._pending, None
-            missing = self._gaps.update(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+            missing = self._gaps.update(_seconds(msg.header.stamp))
         if missing and self._throttle.ready('gap'):
             self.get_logger().warn(f'{missing} camera frame(s) missing before the one stamped '
                                    f'{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} '
@@ -311,7 +349,11 @@ class PoseEstimatorNode(Node):
             return
         self._stages.mark('decode')
         try:
-            estimate = self._estimator.estimate(image)
+            if self._estimator is self._estimators.get('cnn_aligned'):
+                change = self._height_change(_seconds(msg.header.stamp))
+                estimate = self._estimator.estimate(image, change)
+            else:
+                change, estimate = None, self._estimator.estimate(image)
         except Exception as exc:  # keep the worker alive whatever torch throws
             if self._throttle.ready('inference'):
                 self.get_logger().error(f'inference failed: {exc!r}')
@@ -320,6 +362,7 @@ class PoseEstimatorNode(Node):
         stats = getattr(self._estimator, 'last_stats', None) or {}
         with self._lock:
             self._last_estimate, self._last_outline = estimate, stats.get('pose_outline')
+            self._last_height_change = change
         # Counted before publishing: whoever receives the estimate sees it counted.
         self._count('processed' if estimate.valid else 'invalid')
         if stats.get('aligned'):
@@ -353,9 +396,7 @@ class PoseEstimatorNode(Node):
             kept = getattr(self._estimator, 'has_goal', True)   # orb drops its old goal
             if not kept:
                 with self._lock:
-                    self._goal_generation += 1
-                    self._goal_pose = None
-                    self._publish_no_goal()
+                    self._drop_goal()
             self.get_logger().error(f'goal from {source} refused: {estimate.reason}; '
                                     f"{'the current goal is kept' if kept else 'no goal now'}")
             raise GoalRefused(estimate.reason)
@@ -364,6 +405,7 @@ class PoseEstimatorNode(Node):
             if generation != self._goal_generation:   # cleared or replaced meanwhile
                 return pose
             self._goal_pose = pose
+            self._goal_height = None if stamp is None else self._heights.at(_seconds(stamp))
             stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
             self._goal_pub.publish(pose4_to_pose_stamped(pose, stamp, self._frame_id))
         self.get_logger().info(f'goal set from {source}: {_format_pose(pose)}')
@@ -409,9 +451,7 @@ class PoseEstimatorNode(Node):
     def _on_clear_goal(self, request, response):
         with self._lock:
             had_goal = self._goal_pose is not None
-            self._goal_generation += 1
-            self._goal_pose = None
-            self._publish_no_goal()
+            self._drop_goal()
         response.success = True
         response.message = 'goal cleared' if had_goal else 'there was no goal'
         self.get_logger().info(response.message)
@@ -422,6 +462,7 @@ class PoseEstimatorNode(Node):
         with self._lock:
             counts, missing, estimate = dict(self._counts), self._gaps.missing, self._last_estimate
             outline = self._last_outline
+            height = self._height_status(self._last_height_change)
         level, message = DiagnosticStatus.OK, 'estimating'
         if estimate is None:
             level, message = DiagnosticStatus.WARN, 'no camera frame estimated yet'
@@ -438,6 +479,7 @@ class PoseEstimatorNode(Node):
                            value='' if estimate is None else f'{estimate.confidence:.3f}'),
                   KeyValue(key='pose outline',
                            value='' if outline is None else f'{outline:.3f}'),
+                  KeyValue(key='arm height', value=height),
                   KeyValue(key='missing frames', value=str(missing))]
         values += [KeyValue(key=f'{key} frames', value=str(n)) for key, n in counts.items()]
         values += [KeyValue(key=key, value=text) for key, text in self._stages.key_values()]
@@ -470,13 +512,74 @@ class PoseEstimatorNode(Node):
     def _switch_method(self, method):
         """Worker: make ``method`` the estimator; the goal is cleared (it was another's)."""
         with self._lock:
-            self._goal_generation += 1
-            self._goal_pose = None
             self._estimator = self._estimators[method]
             self._frame_id = self._estimator.reference_frame
-            self._publish_no_goal()
+            self._drop_goal()
         self.get_logger().info(f"method {method}: estimates in frame '{self._frame_id}'; "
                                f'goal cleared, set a new one')
+
+    def _drop_goal(self):
+        """(Under the lock.)  No goal now: stale goal jobs do not publish, and the latched
+        "no goal" goes out."""
+        self._goal_generation += 1
+        self._goal_pose = self._goal_height = None
+        self._publish_no_goal()
+
+    # ---------------------------------------------------------------- the arm's height
+
+    def _on_description(self, msg):
+        """robot_description: the URDF whose ``camera_link`` height the joint states give."""
+        link = self.get_parameter('camera_link').value
+        try:
+            model = UrdfModel(msg.data)
+        except (ValueError, SyntaxError, AttributeError) as exc:   # (ParseError: SyntaxError)
+            self.get_logger().error(f'robot_description is not a usable URDF ({exc}): the '
+                                    "arm's height is unknown")
+            model = None
+        if model is not None and link not in model.links:
+            self.get_logger().error(f"robot_description has no link '{link}' (camera_link): "
+                                    "the arm's height is unknown")
+            model = None
+        with self._lock:
+            self._kinematics = model
+            self._heights.clear()
+
+    def _on_joints(self, msg):
+        """joint_states: the camera's height in the arm's base at the message's stamp."""
+        with self._lock:
+            model = self._kinematics
+        if model is None:
+            return
+        try:
+            pose = model.link_pose(self.get_parameter('camera_link').value,
+                                   dict(zip(msg.name, msg.position)))
+        except KeyError as exc:
+            if self._throttle.ready('joints'):
+                self.get_logger().warn(f'joint_states lacks joint {exc} of robot_description: '
+                                       "the arm's height is unknown")
+            return
+        with self._lock:
+            self._heights.add(_seconds(msg.header.stamp), pose[2, 3])
+
+    def _height_change(self, stamp):
+        """The camera's height at ``stamp`` (s) minus at the goal image, or None (unknown)."""
+        with self._lock:
+            now, goal = self._heights.at(stamp), self._goal_height
+        return None if now is None or goal is None else now - goal
+
+    def _height_status(self, change):
+        """(Under the lock.)  What the diagnostics say of the arm's height."""
+        if self._estimator is not self._estimators.get('cnn_aligned') or \
+                not self.get_parameter('max_height_error').value:
+            return 'not used'
+        if change is not None:
+            return f'{1e3 * change:+.1f} mm since the goal'
+        if self._kinematics is None:
+            return 'unknown: no robot_description with camera_link'
+        if not len(self._heights):
+            return 'unknown: no joint_states'
+        return ('unknown: no height at the goal image' if self._goal_pose is not None
+                and self._goal_height is None else 'unknown at the latest frame')
 
     def _publish_no_goal(self):
         """The latched all-NaN pose: "no goal" for current and late subscribers."""
@@ -513,6 +616,17 @@ class PoseEstimatorNode(Node):
             self._stopping = True
         self._worker.shutdown(wait=True, cancel_futures=True)
         return super().destroy_node()
+
+
+def _seconds(stamp):
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def _height_error_problem(value):
+    """Why ``max_height_error`` = ``value`` is refused, or ''."""
+    if not 0.0 <= value <= MAX_HEIGHT_ERROR:
+        return f'max_height_error={value}: must be in [0, {MAX_HEIGHT_ERROR:g}] m'
+    return ''
 
 
 def main(args=None):
