@@ -6,9 +6,10 @@ from cnn_ibvs_ros.core.height_history import HeightHistory
 
 def test_the_height_is_interpolated_between_samples_and_extrapolated_a_little():
     h = HeightHistory(max_ahead=0.1)
+    assert h.newest == float('-inf')
     for t in (1.0, 1.1, 1.2):
         h.add(t, 0.3 + 0.1 * (t - 1.0))          # rising at 0.1 m/s
-    assert h.at(1.0) == 0.3
+    assert h.at(1.0) == 0.3 and h.newest == 1.2
     assert h.at(1.15) == pytest.approx(0.315)
     assert h.at(1.25) == pytest.approx(0.325)    # past the newest: the last two's rate
     assert h.at(1.31) is None                    # beyond max_ahead

@@ -550,5 +550,7 @@ def test_cnn_aligned_gets_the_arms_height_change_at_each_frames_stamp(make_harne
     assert h.spin_until(shown, timeout=5.0)
     h.estimate_for(rgb_to_image_msg(CURRENT, stamp(9)))     # 5 s past the last joint state
     assert seen[-1] is None
+    h.goal_image.publish(rgb_to_image_msg(GOAL, stamp(4)))   # a goal the arm's pose is not
+    assert h.spin_until(lambda: h.node._goal_height is None)     # known for: no height
     assert not h.set_param('max_height_error', 0.5).successful
     assert h.set_param('max_height_error', 0.0).successful and fine.max_height_error == 0.0

@@ -29,6 +29,11 @@ class HeightHistory:
     def __len__(self):
         return len(self._stamps)
 
+    @property
+    def newest(self):
+        """The newest sample's stamp (s), -inf without samples."""
+        return self._stamps[-1] if self._stamps else -math.inf
+
     def clear(self):
         """Forget every sample."""
         self._stamps, self._heights = [], []

@@ -17,13 +17,16 @@ The arm's height (method ``cnn_aligned``): from ``joint_states`` and ``robot_des
 gets the change since the goal at its own stamp: a valid estimate's z is the goal's plus that
 change, and the images must agree with it (``max_height_error``;
 :mod:`cnn_ibvs_ros.learning.part_alignment`).  The part must rest on
-the platform it was taught on.  Without either topic, or for a goal from a file, the estimates
-go out as before and diagnostics say why the height is unknown.
+the platform it was taught on.  Without either topic, or for a goal from the ``goal_image``
+topic or a file (only ``~/capture_goal``'s frame is known to show the arm at its stamp), the
+estimates go out as before and diagnostics say why the height is unknown.
 
 Threading: subscription callbacks only store the newest message; one worker thread decodes,
 runs torch and publishes (the fine stage registers a tracked frame on a helper thread of its own
 meanwhile, without torch).  A frame arriving while the worker is busy replaces the pending one
 (counted as skipped).  Goal images are estimated on the same worker, with ``predict_one``.
+With the arm's height in use, the worker waits up to ``JOINTS_WAIT_S`` (10 ms) for the joint
+states of a frame's stamp where none has come yet.
 """
 import math
 import re
@@ -67,7 +70,8 @@ CROP_STAGE_OFF = 'none'     # crop_model_path: no crop stage
 GOAL_WAIT_S = 30.0
 DIAGNOSTICS_PERIOD = 1.0    # s of wall time, as diagnostic_updater          # how long ~/capture_goal waits for the goal's estimate
 WARN_THROTTLE_S = 5.0
-MAX_HEIGHT_ERROR = 0.05     # m: max_height_error above this checks nothing the outline does not
+JOINTS_WAIT_S = 0.01        # s a frame waits for the joint states of its stamp
+MAX_HEIGHT_ERROR = 0.05     # m: the largest max_height_error (a false lock 7 % off at 0.3 m: 20 mm)
 
 IMAGE_QOS = QoSProfile(
     history=qos_profile_sensor_data.history, depth=1,
@@ -116,6 +120,7 @@ class PoseEstimatorNode(Node):
         if problem:
             raise ValueError(f'parameter {problem}')
         self._lock = threading.Lock()
+        self._joints_arrived = threading.Condition(self._lock)
         self._stopping = False
         self._latest = None          # newest camera frame (for ~/capture_goal)
         self._pending = None         # (newest frame not yet taken by the worker, its arrival)
@@ -379,14 +384,17 @@ class PoseEstimatorNode(Node):
 
     # ---------------------------------------------------------------- goal
 
-    def _set_goal(self, image, source, stamp):
-        """Queue the estimate of a goal image on the worker; returns its Future (-> pose)."""
+    def _set_goal(self, image, source, stamp, captured=False):
+        """Queue the estimate of a goal image on the worker; returns its Future (-> pose).
+        ``captured``: the latest camera frame (``~/capture_goal``), the one goal image known
+        to show the arm's pose at its stamp: the arm's height there is the goal's."""
         with self._lock:
             self._goal_generation += 1
             generation = self._goal_generation
-        return self._worker.submit(self._estimate_goal, image, source, stamp, generation)
+        return self._worker.submit(self._estimate_goal, image, source, stamp, generation,
+                                   captured)
 
-    def _estimate_goal(self, image, source, stamp, generation):
+    def _estimate_goal(self, image, source, stamp, generation, captured):
         try:
             estimate = self._estimator.estimate_goal(image)
         except Exception as exc:
@@ -405,7 +413,8 @@ class PoseEstimatorNode(Node):
             if generation != self._goal_generation:   # cleared or replaced meanwhile
                 return pose
             self._goal_pose = pose
-            self._goal_height = None if stamp is None else self._heights.at(_seconds(stamp))
+            # (only a captured frame is known to show the arm's pose at its stamp)
+            self._goal_height = self._heights.at(_seconds(stamp)) if captured else None
             stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
             self._goal_pub.publish(pose4_to_pose_stamped(pose, stamp, self._frame_id))
         self.get_logger().info(f'goal set from {source}: {_format_pose(pose)}')
@@ -433,7 +442,7 @@ class PoseEstimatorNode(Node):
             response.success = False
             response.message = f'latest camera frame unusable: {exc}'
             return response
-        future = self._set_goal(image, 'captured camera frame', msg.header.stamp)
+        future = self._set_goal(image, 'captured camera frame', msg.header.stamp, captured=True)
         try:
             pose = future.result(timeout=GOAL_WAIT_S)
         except GoalRefused as exc:
@@ -560,10 +569,16 @@ class PoseEstimatorNode(Node):
             return
         with self._lock:
             self._heights.add(_seconds(msg.header.stamp), pose[2, 3])
+            self._joints_arrived.notify_all()
 
     def _height_change(self, stamp):
-        """The camera's height at ``stamp`` (s) minus at the goal image, or None (unknown)."""
+        """The camera's height at ``stamp`` (s) minus at the goal image, or None (unknown).
+        Waits up to JOINTS_WAIT_S for a joint state at or after ``stamp`` (a frame is often
+        published just before the joint states of its instant), then extrapolates."""
         with self._lock:
+            if self._goal_height is not None and len(self._heights):
+                self._joints_arrived.wait_for(lambda: self._heights.newest >= stamp,
+                                              JOINTS_WAIT_S)
             now, goal = self._heights.at(stamp), self._goal_height
         return None if now is None or goal is None else now - goal
 
