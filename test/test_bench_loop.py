@@ -18,4 +18,5 @@ def test_the_estimator_estimates_frames_of_another_size_and_reports_its_stages()
     assert figures['frames_sent'] == 30
     assert figures['frames_estimated'] >= 25
     assert figures['frame_to_estimate']['samples'] == figures['frames_estimated']
-    assert set(figures['stages_ms_p50_p99']) == {'queue', 'decode', 'inference', 'publish', 'total'}
+    assert set(figures['stages_ms_p50_p99']) == {'queue', 'decode', 'joints', 'inference', 'publish',
+                                                'total'}

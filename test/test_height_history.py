@@ -31,8 +31,20 @@ def test_a_gap_an_old_stamp_and_the_span_leave_the_height_unknown():
     assert len(h) == 1 and h.at(0.5) == 0.20
     h.add(0.5, 0.21)                             # the same stamp again: replaced
     assert len(h) == 1 and h.at(0.5) == 0.21
-    h.add(0.6, float('nan'))                     # ignored
+    h.add(float('nan'), 0.3)                     # ignored
     assert len(h) == 1
+    h.add(0.6, float('nan'))                     # no height: unknown there
+    assert h.at(0.6) is None and h.at(0.55) is None
+
+
+def test_the_height_function_runs_only_for_the_samples_a_lookup_uses():
+    calls = []
+    h = HeightHistory(height=lambda joints: calls.append(joints) or 0.3 + joints[0])
+    for i in range(100):                         # a 1 kHz driver: 0.1 s of joint states
+        h.add(1.0 + i * 0.001, (i * 0.001,))
+    assert h.at(1.0505) == pytest.approx(0.3505)
+    assert [round(j[0], 6) for j in calls] == [0.05, 0.051]
+    assert h.at(1.0502) == pytest.approx(0.3502) and len(calls) == 2      # (cached)
 
 
 def test_bad_settings_are_refused():

@@ -437,7 +437,7 @@ def test_diagnostics_report_missing_frames_and_the_latest_validity(make_harness,
     values = dict((v.key, v.value) for v in status.values)
     assert int(values['invalid frames']) >= 6 and values['method'] == 'cnn'
     assert values['pose outline'] == ''              # (method cnn: no outline check)
-    for stage in ('queue', 'decode', 'inference', 'publish', 'total'):   # where the time goes
+    for stage in ('queue', 'decode', 'joints', 'inference', 'publish', 'total'):   # time
         p50, p99 = (float(v) for v in values[f'{stage} ms p50/p99'].split('/'))
         assert 0.0 <= p50 <= p99
 
@@ -550,6 +550,13 @@ def test_cnn_aligned_gets_the_arms_height_change_at_each_frames_stamp(make_harne
     assert h.spin_until(shown, timeout=5.0)
     h.estimate_for(rgb_to_image_msg(CURRENT, stamp(9)))     # 5 s past the last joint state
     assert seen[-1] is None
+    before = len(h.node._heights)
+    partial = JointState(name=names[:-1], position=[0.0] * (len(names) - 1))
+    partial.header.stamp = Time(sec=4, nanosec=100_000_000)
+    joints.publish(partial)                                  # joint 6 missing: not taken,
+    send_joints(4.2, 0.2)                                    # the next one is
+    assert h.spin_until(lambda: h.node._heights.newest == pytest.approx(4.2))
+    assert len(h.node._heights) == before + 1
     h.goal_image.publish(rgb_to_image_msg(GOAL, stamp(4)))   # a goal the arm's pose is not
     assert h.spin_until(lambda: h.node._goal_height is None)     # known for: no height
     assert not h.set_param('max_height_error', 0.5).successful

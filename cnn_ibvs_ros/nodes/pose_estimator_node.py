@@ -124,7 +124,7 @@ class PoseEstimatorNode(Node):
         self._stopping = False
         self._latest = None          # newest camera frame (for ~/capture_goal)
         self._pending = None         # (newest frame not yet taken by the worker, its arrival)
-        self._stages = StageTimes(('queue', 'decode', 'inference', 'publish', 'total'))
+        self._stages = StageTimes(('queue', 'decode', 'joints', 'inference', 'publish', 'total'))
         self._counts = {'processed': 0, 'invalid': 0, 'skipped': 0, 'bad': 0, 'aligned': 0,
                         'recovered': 0}
         self._goal_pose = None       # cached goal estimate, None = no goal
@@ -134,8 +134,8 @@ class PoseEstimatorNode(Node):
         self._gaps = FrameGapDetector()
         self._last_estimate = None   # the latest Estimate, for diagnostics
         self._last_outline = None    # cnn_aligned: its outline check's fraction on that frame
-        self._heights = HeightHistory()   # the camera's height in the arm's base (joint_states)
-        self._kinematics = None      # the URDF model from robot_description
+        self._heights = HeightHistory()   # joint_states -> the camera's height in the arm's base
+        self._kinematics = None      # from robot_description: (URDF model, the joints it needs)
         self._goal_height = None     # the camera's height at the goal image, None: unknown
         self._last_height_change = None   # the latest frame's (diagnostics)
         self._reported_missing = 0
@@ -353,12 +353,12 @@ class PoseEstimatorNode(Node):
                 self.get_logger().warn(f'skipping camera frame: {exc} ({bad} bad frames so far)')
             return
         self._stages.mark('decode')
+        aligned = self._estimator is self._estimators.get('cnn_aligned')
+        change = self._height_change(_seconds(msg.header.stamp)) if aligned else None
+        self._stages.mark('joints')
         try:
-            if self._estimator is self._estimators.get('cnn_aligned'):
-                change = self._height_change(_seconds(msg.header.stamp))
-                estimate = self._estimator.estimate(image, change)
-            else:
-                change, estimate = None, self._estimator.estimate(image)
+            estimate = (self._estimator.estimate(image, change) if aligned
+                        else self._estimator.estimate(image))
         except Exception as exc:  # keep the worker alive whatever torch throws
             if self._throttle.ready('inference'):
                 self.get_logger().error(f'inference failed: {exc!r}')
@@ -550,25 +550,27 @@ class PoseEstimatorNode(Node):
                                     "the arm's height is unknown")
             model = None
         with self._lock:
-            self._kinematics = model
-            self._heights.clear()
+            self._kinematics = None if model is None else (
+                model, {j.name for j in model.chain(link) if j.moving})
+            # (forward kinematics only for the joint states a frame's lookup uses)
+            self._heights = HeightHistory(
+                height=lambda positions: model.link_pose(link, positions)[2, 3])
 
     def _on_joints(self, msg):
-        """joint_states: the camera's height in the arm's base at the message's stamp."""
+        """joint_states: the arm's joints at the message's stamp, for the camera's height."""
         with self._lock:
-            model = self._kinematics
-        if model is None:
+            kinematics = self._kinematics
+        if kinematics is None:
             return
-        try:
-            pose = model.link_pose(self.get_parameter('camera_link').value,
-                                   dict(zip(msg.name, msg.position)))
-        except KeyError as exc:
+        positions = dict(zip(msg.name, msg.position))
+        missing = kinematics[1] - positions.keys()
+        if missing:
             if self._throttle.ready('joints'):
-                self.get_logger().warn(f'joint_states lacks joint {exc} of robot_description: '
-                                       "the arm's height is unknown")
+                self.get_logger().warn(f'joint_states lacks joints {sorted(missing)} of '
+                                       "robot_description: the arm's height is unknown")
             return
         with self._lock:
-            self._heights.add(_seconds(msg.header.stamp), pose[2, 3])
+            self._heights.add(_seconds(msg.header.stamp), positions)
             self._joints_arrived.notify_all()
 
     def _height_change(self, stamp):
