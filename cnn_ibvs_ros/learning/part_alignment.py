@@ -616,10 +616,11 @@ class PartAlignedEstimator:
         found = []
         for warp, pyramid, settle, cnn_motion in tries:
             result = register(points, normals, pyramid, warp, *settle)
-            motion = None if result is None else motion_from_warp(result[0], goal_pose[2],
-                                                                  k['fx'])
-            if result is not None and self._height_agrees(motion) and (
-                    cnn_motion is None or self._agrees(motion, cnn_motion)):
+            if result is None:
+                continue
+            motion = motion_from_warp(result[0], goal_pose[2], k['fx'])
+            if self._height_agrees(motion) and (cnn_motion is None
+                                                or self._agrees(motion, cnn_motion)):
                 unbound = cnn_motion is None and check is not None    # (not a tracked frame)
                 found.append((result + (None,), UNBOUND_MARGIN if unbound else 0.0))
         found.sort(key=lambda entry: -entry[0][1])

@@ -14,6 +14,11 @@ import numpy as np
 from cnn_ibvs_ros.core.pose import quaternion_to_yaw, wrap_angle, yaw_to_quaternion
 
 
+def stamp_to_seconds(stamp):
+    """A builtin_interfaces/Time (a header's ``stamp``) in seconds."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
 def _four(values, what):
     vec = np.asarray(values, dtype=float)
     if vec.shape != (4,):

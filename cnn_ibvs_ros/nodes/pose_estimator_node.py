@@ -61,7 +61,7 @@ from cnn_ibvs_ros.core.timing import StageTimes
 from cnn_ibvs_ros.nodes.image_conversion import (ImageConversionError, WarningThrottle, image_msg_to_rgb,
                                            load_image_file)
 from cnn_ibvs_ros.nodes.msg_conversions import (estimate_to_pose_cov_stamped, frame_transform_to_msg,
-                                                pose4_to_pose_stamped)
+                                                pose4_to_pose_stamped, stamp_to_seconds)
 
 DEVICE_PATTERN = re.compile(r'auto|cpu|cuda(:\d+)?')
 DEVICE_CHOICES = 'auto, cpu, cuda, cuda:N'
@@ -337,7 +337,7 @@ class PoseEstimatorNode(Node):
         """Worker: decode the newest frame, estimate its pose, publish it."""
         with self._lock:
             (msg, arrival), self._pending = self._pending, None
-            missing = self._gaps.update(_seconds(msg.header.stamp))
+            missing = self._gaps.update(stamp_to_seconds(msg.header.stamp))
         if missing and self._throttle.ready('gap'):
             self.get_logger().warn(f'{missing} camera frame(s) missing before the one stamped '
                                    f'{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} '
@@ -354,7 +354,7 @@ class PoseEstimatorNode(Node):
             return
         self._stages.mark('decode')
         aligned = self._estimator is self._estimators.get('cnn_aligned')
-        change = self._height_change(_seconds(msg.header.stamp)) if aligned else None
+        change = self._height_change(stamp_to_seconds(msg.header.stamp)) if aligned else None
         self._stages.mark('joints')
         try:
             estimate = (self._estimator.estimate(image, change) if aligned
@@ -414,7 +414,7 @@ class PoseEstimatorNode(Node):
                 return pose
             self._goal_pose = pose
             # (only a captured frame is known to show the arm's pose at its stamp)
-            self._goal_height = self._heights.at(_seconds(stamp)) if captured else None
+            self._goal_height = self._heights.at(stamp_to_seconds(stamp)) if captured else None
             stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
             self._goal_pub.publish(pose4_to_pose_stamped(pose, stamp, self._frame_id))
         self.get_logger().info(f'goal set from {source}: {_format_pose(pose)}')
@@ -570,7 +570,7 @@ class PoseEstimatorNode(Node):
                                        "robot_description: the arm's height is unknown")
             return
         with self._lock:
-            self._heights.add(_seconds(msg.header.stamp), positions)
+            self._heights.add(stamp_to_seconds(msg.header.stamp), positions)
             self._joints_arrived.notify_all()
 
     def _height_change(self, stamp):
@@ -633,10 +633,6 @@ class PoseEstimatorNode(Node):
             self._stopping = True
         self._worker.shutdown(wait=True, cancel_futures=True)
         return super().destroy_node()
-
-
-def _seconds(stamp):
-    return stamp.sec + stamp.nanosec * 1e-9
 
 
 def _height_error_problem(value):

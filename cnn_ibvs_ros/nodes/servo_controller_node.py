@@ -34,7 +34,7 @@ from std_srvs.srv import SetBool
 from cnn_ibvs_ros.nodes.image_conversion import WarningThrottle
 from cnn_ibvs_ros.nodes.node_main import run_node
 from cnn_ibvs_ros.nodes.msg_conversions import (pose_cov_stamped_to_estimate, pose_stamped_to_pose4,
-                                          twist4_to_twist_stamped)
+                                          stamp_to_seconds, twist4_to_twist_stamped)
 from cnn_ibvs_ros.core.pose import DOF_NAMES
 from cnn_ibvs_ros.core.realtime import DEFAULT_PRIORITY, MAX_PRIORITY, check_priority
 from cnn_ibvs_ros.core.timing import StageTimes
@@ -140,10 +140,6 @@ def _check_parameters(values):
     return None
 
 
-def _seconds(stamp):
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
 class ServoControllerNode(Node):
     """Thin ROS wrapper: estimates in, ServoController.update, twist/error/state out."""
 
@@ -221,7 +217,7 @@ class ServoControllerNode(Node):
                                        f'numbers began again: {seq} after {self._last_seq})')
             self._last_seq = seq
         pose, valid, variances = pose_cov_stamped_to_estimate(msg)
-        stamp = _seconds(msg.header.stamp) or None
+        stamp = stamp_to_seconds(msg.header.stamp) or None
         rate = self._controller.config.estimate_rate
         if stamp is not None and self._last_stamp is not None and \
                 stamp - self._last_stamp > GAP_FACTOR / rate:

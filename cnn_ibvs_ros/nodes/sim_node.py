@@ -22,7 +22,7 @@ from std_srvs.srv import Trigger
 from cnn_ibvs_ros.nodes.node_main import run_node
 from cnn_ibvs_ros.nodes.image_conversion import rgb_to_image_msg
 from cnn_ibvs_ros.nodes.msg_conversions import (pose4_to_pose_stamped, pose_stamped_to_pose4,
-                                          twist_stamped_to_twist4)
+                                          stamp_to_seconds, twist_stamped_to_twist4)
 from cnn_ibvs_ros.core.estimate import BASE_FRAME
 from cnn_ibvs_ros.simulation.sim import DISTRACTORS, SCENE_VARIANTS, MH5Sim, SimConfig, add_camera_noise
 from cnn_ibvs_ros.nodes.sim_tf import SimTf
@@ -207,7 +207,7 @@ class MH5SimNode(Node):
         in a queue), is refused.
         """
         now, timeout = self.sim.time, self._param('command_timeout')
-        stamped = stamp.sec + stamp.nanosec * 1e-9
+        stamped = stamp_to_seconds(stamp)
         if stamped > now + 1.0 / self._param('camera_rate'):
             self.get_logger().warn(
                 f'cmd_twist rejected: stamped {stamped - now:.3f} s ahead of the simulator clock '

@@ -32,7 +32,7 @@ from std_srvs.srv import Trigger
 from cnn_ibvs_ros.tools.bag_plot import ServoSeries, plot_servo_run
 from cnn_ibvs_ros.tools.loop_client import LoopClient
 from cnn_ibvs_ros.nodes.msg_conversions import (pose4_to_pose_stamped, pose_stamped_to_pose4,
-                                          twist_stamped_to_twist4)
+                                          stamp_to_seconds, twist_stamped_to_twist4)
 from cnn_ibvs_ros.core.pose import pose_error, to_display_units
 from cnn_ibvs_ros.tools.processes import NodeGroup
 from cnn_ibvs_ros.simulation.sim import SimConfig, part_relative_pose, pose_from_part_relative
@@ -54,10 +54,6 @@ METHOD_CONTROLLER_PARAMS = {
 METHOD_CONTROLLER_PARAMS['cnn_aligned'] = METHOD_CONTROLLER_PARAMS['cnn']   # also part-relative
 NO_PART_WAIT_S = 2.0        # wall seconds the arm is watched in the no_part scenario
 NO_PART_TRAVEL_MM = 2.0     # the no_part scenario passes when the camera moved less
-
-
-def _stamp_s(header):
-    return header.stamp.sec + header.stamp.nanosec * 1e-9
 
 
 class DemoDriver(LoopClient):
@@ -89,7 +85,7 @@ class DemoDriver(LoopClient):
 
     # -- topic callbacks -----------------------------------------------------------------
     def _on_truth(self, msg):
-        self.truth = (_stamp_s(msg.header), pose_stamped_to_pose4(msg))
+        self.truth = (stamp_to_seconds(msg.header.stamp), pose_stamped_to_pose4(msg))
         self.truth_count += 1
         self.truths.append(self.truth)
 
@@ -97,10 +93,10 @@ class DemoDriver(LoopClient):
         self.part = pose_stamped_to_pose4(msg)
 
     def _on_error(self, msg):
-        self.errors.append((_stamp_s(msg.header), twist_stamped_to_twist4(msg)))
+        self.errors.append((stamp_to_seconds(msg.header.stamp), twist_stamped_to_twist4(msg)))
 
     def _on_cmd(self, msg):
-        self.commands.append((_stamp_s(msg.header), twist_stamped_to_twist4(msg)))
+        self.commands.append((stamp_to_seconds(msg.header.stamp), twist_stamped_to_twist4(msg)))
 
     def _on_converged(self, msg):
         self.converged_msgs.append((time.monotonic(), msg.data))

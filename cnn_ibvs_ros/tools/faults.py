@@ -44,7 +44,8 @@ from std_msgs.msg import Bool
 
 from cnn_ibvs_ros.nodes.image_conversion import rgb_to_image_msg
 from cnn_ibvs_ros.tools.loop_client import CONTROLLER_STATUS, LoopClient
-from cnn_ibvs_ros.nodes.msg_conversions import pose4_to_pose_stamped, pose_stamped_to_pose4
+from cnn_ibvs_ros.nodes.msg_conversions import (pose4_to_pose_stamped, pose_stamped_to_pose4,
+                                                stamp_to_seconds)
 from cnn_ibvs_ros.core.pose import pose_error
 from cnn_ibvs_ros.tools.processes import NodeGroup
 from cnn_ibvs_ros.core.timing import latency_stats
@@ -119,7 +120,7 @@ class FaultDriver(LoopClient):
 
     # -- callbacks -----------------------------------------------------------------------
     def _on_truth(self, msg):
-        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        stamp = stamp_to_seconds(msg.header.stamp)
         self.truths.append((time.monotonic(), stamp, pose_stamped_to_pose4(msg)))
         self.truth_count += 1
         del self.truths[:-2000]
