@@ -2,7 +2,8 @@
 
 The loop's mechanics, not the network's accuracy (that is a benchmark, docs/benchmarks.md): the
 classical estimator closes the loop to the taught view from a small offset, and with the part
-taken away neither estimator moves the arm; a bag and the plots are written.
+taken away neither estimator moves the arm; a bag and the plots (with ``--json`` too) are
+written.
 """
 import json
 import math
@@ -36,3 +37,5 @@ def test_demo_closes_the_loop_and_holds_still_without_the_part(tmp_path):
     assert held['converged'] and held['travel_mm'] < 2.0 and not held['moved'], held
     assert (tmp_path / 'bag' / 'metadata.yaml').is_file()
     assert (tmp_path / 'nominal_orb_000.png').is_file()
+    assert (tmp_path / 'scenario_no_part.png').is_file()     # --json changes stdout alone
+    assert 'scenario plots' in result.stderr

@@ -291,7 +291,8 @@ def add_arguments(parser):
                         help='folder for plots, the JSON report and the bag (default runs/demo-<time>)')
     parser.add_argument('--bag', action='store_true', help='record the run as a rosbag2 (MCAP) bag in --out')
     parser.add_argument('--no-plots', action='store_true', help='do not write per-trial plots')
-    parser.add_argument('--json', action='store_true', help='print the results as JSON instead of the table')
+    parser.add_argument('--json', action='store_true', help='print the results as JSON instead of the table (plots are written as without; '
+                             'their paths go to stderr)')
     parser.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
                         type=_override, help='override a node parameter, e.g. '
                         "--set 'servo_controller.gains=[10.0, 10.0, 10.0, 10.0]' (repeatable)")
@@ -382,9 +383,11 @@ def _run(args):
     report = results_json(results)
     (out / 'results.json').write_text(report)
     print(report if args.json else format_table(results))
-    if not args.json:
-        print(f'plots and results.json in {out}/' + (f', bag in {out / "bag"}/' if args.bag else ''))
-        if not args.no_plots:
-            from cnn_ibvs_ros.tools.suite_plot import plot_scenarios
-            print('scenario plots ' + ', '.join(str(p) for p in plot_scenarios(results, out)))
+    where = sys.stderr if args.json else sys.stdout     # (--json: stdout holds the JSON alone)
+    print(f'plots and results.json in {out}/' + (f', bag in {out / "bag"}/' if args.bag else ''),
+          file=where)
+    if not args.no_plots:
+        from cnn_ibvs_ros.tools.suite_plot import plot_scenarios
+        print('scenario plots ' + ', '.join(str(p) for p in plot_scenarios(results, out)),
+              file=where)
     return 0 if results and all(r.converged for r in results) else 1
