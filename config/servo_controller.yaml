@@ -9,7 +9,8 @@
     # Per-axis speed limits, m/s for x, y, z and rad/s for rz; each axis is clamped on its own.
     # At most the simulator's clamps (0.25 m/s, 1.5 rad/s).  0.1 m/s bounds the travel after a
     # node dies to 9-14 mm (50 ms of command_timeout + the command in flight, 0.17 m/s
-    # diagonally; docs/safety.md); 0.25 m/s converges faster from far but travels 22-36 mm.
+    # diagonally; docs/safety.md); 0.25 m/s converges faster from far (median 13-14 steps from the
+    # demo's starts, against 18-20) but travels 22-36 mm.
     max_speed: [0.1, 0.1, 0.1, 1.0]
     # Convergence: every |e| under these (0.5 mm, 0.5 mm, 0.5 mm, 0.2 deg) for converge_cycles
     # consecutive estimates, or (converge_on_mean) their mean, where the estimates' variances
