@@ -331,10 +331,15 @@ def test_a_lost_track_is_found_again_where_it_was_checked_last_whatever_the_cnn_
     np.testing.assert_array_equal(estimate.pose, wild)
 
 
-def test_a_registration_not_bound_to_the_cnn_must_fit_the_outline_better(renders, monkeypatch):
-    """An acquisition that agrees with the CNN counts at min_pose_outline; one found from the
-    last checked warp, not bound to the CNN (here: the CNN wild), needs UNBOUND_MARGIN more:
-    false locks a few mm off in z still have 67-78 % of the outline on an edge."""
+@pytest.mark.parametrize('fits', [(0.72, 0.3), (0.86, 0.88)])
+def test_a_registration_not_bound_to_the_cnn_must_fit_the_outline_better(renders, monkeypatch,
+                                                                          fits):
+    """An acquisition that agrees with the CNN counts at min_pose_outline, and where the part
+    turned end for end fits up to TURNED_MARGIN better; one found from the last checked warp,
+    not bound to the CNN (here: the CNN wild), needs UNBOUND_MARGIN more (false locks a few mm
+    off in z still have 67-78 % of the outline on an edge), and must fit no worse than the part
+    turned end for end (nothing else vouches for its heading: a registration half a turn off
+    fitted 0.81 against 0.85 turned)."""
     (goal_img, cur_img), (goal_true, cur_true) = renders
     cnn = StubCNN()
     estimator = PartAlignedEstimator(cnn)
@@ -342,8 +347,10 @@ def test_a_registration_not_bound_to_the_cnn_must_fit_the_outline_better(renders
     cnn.poses = [(goal_true, True), (cur_true, True), (cur_true, True), (wild, True)]
     estimator.estimate_goal(goal_img)
     assert estimator.estimate(cur_img).valid and estimator._last_good is not None
-    monkeypatch.setattr(PartAlignedEstimator, '_outline_fits', lambda self, *_: (0.72, 0.3))
-    assert 0.65 < 0.72 < 0.65 + part_alignment.UNBOUND_MARGIN
+    monkeypatch.setattr(PartAlignedEstimator, '_outline_fits', lambda self, *_: fits)
+    fraction, turned = fits
+    assert (0.65 < fraction < 0.65 + part_alignment.UNBOUND_MARGIN
+            or turned - part_alignment.TURNED_MARGIN < fraction < turned)
     estimator._track = None
     estimate = estimator.estimate(cur_img)           # bound to the CNN: 72 % will do
     assert estimate.valid and estimator.last_stats['aligned']

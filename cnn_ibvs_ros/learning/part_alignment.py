@@ -48,8 +48,9 @@ stage without such a check (a plain CNN) is never searched beyond.
 
 Last, every estimate that would go out valid is verified against the part's model: its
 outline, projected at the estimated pose, must lie on the frame's edges (``min_pose_outline``
-of its points within 1 px of one; ``UNBOUND_MARGIN`` more for a registration not bound to the
-CNN: false locks a few mm off in z still fit 0.67-0.78).  A new light can send the CNN wild
+of its points within 1 px of one, and no worse than the part turned end for end by more than
+``TURNED_MARGIN``; for a registration not bound to the CNN ``UNBOUND_MARGIN`` more, since false
+locks a few mm off in z still fit 0.67-0.78, and no worse than turned at all).  A new light can send the CNN wild
 and the registration with it, onto the part turned half or a quarter turn or onto a scale
 16 % off, where the goal's points still find edges enough; the part's outline does not (it
 fits at the truth).
@@ -213,7 +214,8 @@ class PartAlignedEstimator:
     min_pose_outline: least fraction (0..1; 0 = no check) of the part's outline, projected at
         a valid estimate's pose, within 1 px of an edge of the frame; below it the estimate
         goes out invalid.  A registration not bound to the CNN (where the part was last seen,
-        the wide search) must fit ``UNBOUND_MARGIN`` (0.15) more to count.  Along approaches
+        the wide search) must fit ``UNBOUND_MARGIN`` (0.15) more to count, and at least as
+        well as the part turned end for end.  Along approaches
         in the scenarios' scenes (seed 17, 50 each), estimates within 3 mm / 3 deg of the
         truth had >= 0.84 in the nominal scene and with the part moved, >= 0.74 in sensor
         noise, >= 0.86 among distractors, and under new lights 1 of 2603 had less than 0.65;
@@ -376,12 +378,14 @@ class PartAlignedEstimator:
             f"the part's outline does not fit the image at the estimated pose ({fraction:.0%} "
             f"of it on an edge, {why})"))
 
-    def _fit_holds(self, fits, margin=0.0):
-        """Whether outline ``fits`` (:meth:`_outline_fits`) pass the check (with ``margin``
-        more of the outline on an edge)."""
+    def _fit_holds(self, fits, unbound=False):
+        """Whether outline ``fits`` (:meth:`_outline_fits`) pass the check; ``unbound`` (a
+        registration not bound to the CNN): with ``UNBOUND_MARGIN`` more of the outline on an
+        edge, and no worse than the part turned end for end (no ``TURNED_MARGIN``: nothing
+        else vouches for its heading)."""
         fraction, turned = fits
-        return (fraction >= self.min_pose_outline + margin
-                and fraction >= turned - TURNED_MARGIN)
+        return (fraction >= self.min_pose_outline + (UNBOUND_MARGIN if unbound else 0.0)
+                and fraction >= turned - (0.0 if unbound else TURNED_MARGIN))
 
     def _estimate(self, image):
         """:meth:`estimate` before the outline check: (estimate, its outline fits where the
@@ -510,10 +514,10 @@ class PartAlignedEstimator:
         best = None
         if self._last_good is not None:
             best = self._search(image, [self._last_good], None)
-        if not self._passes(best, UNBOUND_MARGIN) and cnn_pose is not None:
+        if not self._passes(best, unbound=True) and cnn_pose is not None:
             best = self._wide_search(image, warp_from_motion(
                 relative_motion(cnn_pose, goal_pose), goal_pose[2], k['fx']))
-        if not self._passes(best, UNBOUND_MARGIN):
+        if not self._passes(best, unbound=True):
             return None
         pose = compose_motion(goal_pose, motion_from_warp(best[0], goal_pose[2], k['fx']))
         check = near(image, pose)
@@ -543,14 +547,14 @@ class PartAlignedEstimator:
             return None
         search, self._wide = self._wide, None
         found = search.result()
-        return (self._search(image, [found[0]], None) if self._passes(found, UNBOUND_MARGIN)
+        return (self._search(image, [found[0]], None) if self._passes(found, unbound=True)
                 else None)
 
-    def _passes(self, best, margin=0.0):
-        """Whether a registration (:meth:`_best`) counts and passed the outline check (by
-        ``margin`` more)."""
+    def _passes(self, best, unbound=False):
+        """Whether a registration (:meth:`_best`) counts and passed the outline check (as
+        an ``unbound`` one, :meth:`_fit_holds`)."""
         return (best is not None and best[1] >= self.min_inliers and best[3] is not None
-                and self._fit_holds(best[3], margin))
+                and self._fit_holds(best[3], unbound))
 
     def _acquire(self, image, cnn_pose):
         """Acquiring (or the track lost): the alignment with the most inliers that agrees
@@ -608,8 +612,8 @@ class PartAlignedEstimator:
         """Of the registrations of the goal's points ``tries`` ((start warp, pyramid, (most
         extra passes, settled px), the CNN's motion it must agree with, or None: not bound to
         it)), the one with the most inliers that agrees and, given ``check`` ((the image, its
-        full-resolution level around the tries)), passes the outline check, by
-        ``UNBOUND_MARGIN`` more where not bound (else the bound one with the most; without
+        full-resolution level around the tries)), passes the outline check, as an unbound
+        one where not bound (:meth:`_fit_holds`; else the bound one with the most; without
         ``check``, the one with the most): (warp, inliers, rms px, its outline fits or None),
         or None."""
         goal_pose, points, normals, k = self._goal
@@ -622,19 +626,19 @@ class PartAlignedEstimator:
             if self._height_agrees(motion) and (cnn_motion is None
                                                 or self._agrees(motion, cnn_motion)):
                 unbound = cnn_motion is None and check is not None    # (not a tracked frame)
-                found.append((result + (None,), UNBOUND_MARGIN if unbound else 0.0))
+                found.append((result + (None,), unbound))
         found.sort(key=lambda entry: -entry[0][1])
         if check is not None:
             image, level = check
-            for i, ((warp, inliers, rms, _), margin) in enumerate(found):
+            for i, ((warp, inliers, rms, _), unbound) in enumerate(found):
                 if inliers < self.min_inliers:
                     break
                 fits = self._outline_fits(image, compose_motion(
                     goal_pose, motion_from_warp(warp, goal_pose[2], k['fx'])), level)
-                found[i] = ((warp, inliers, rms, fits), margin)
-                if self._fit_holds(fits, margin):
+                found[i] = ((warp, inliers, rms, fits), unbound)
+                if self._fit_holds(fits, unbound):
                     return found[i][0]
-        return next((result for result, margin in found if not margin), None)
+        return next((result for result, unbound in found if not unbound), None)
 
     def _agrees(self, motion, cnn_motion):
         """Whether an alignment's ``motion`` is within ``max_correction`` of the CNN's."""
