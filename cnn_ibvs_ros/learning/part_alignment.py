@@ -50,10 +50,10 @@ Last, every estimate that would go out valid is verified against the part's mode
 outline, projected at the estimated pose, must lie on the frame's edges (``min_pose_outline``
 of its points within 1 px of one, and no worse than the part turned end for end by more than
 ``TURNED_MARGIN``; for a registration not bound to the CNN ``UNBOUND_MARGIN`` more, since false
-locks a few mm off in z still fit 0.67-0.78, and no worse than turned at all).  A new light can send the CNN wild
-and the registration with it, onto the part turned half or a quarter turn or onto a scale
-16 % off, where the goal's points still find edges enough; the part's outline does not (it
-fits at the truth).
+locks a few mm off in z still fit 0.67-0.78, and no worse than turned at all).  A new light can
+send the CNN wild and the registration with it, onto the part turned half or a quarter turn or
+onto a scale 16 % off, where the goal's points still find edges enough; the part's outline does
+not (it fits at the truth).
 Such a frame goes out invalid, saying why, and ends the lock: the arm does not move on it.
 
 The arm's height: given the change of the camera's height since the goal image from the arm's
@@ -215,12 +215,12 @@ class PartAlignedEstimator:
         a valid estimate's pose, within 1 px of an edge of the frame; below it the estimate
         goes out invalid.  A registration not bound to the CNN (where the part was last seen,
         the wide search) must fit ``UNBOUND_MARGIN`` (0.15) more to count, and at least as
-        well as the part turned end for end.  Along approaches
-        in the scenarios' scenes (seed 17, 50 each), estimates within 3 mm / 3 deg of the
-        truth had >= 0.84 in the nominal scene and with the part moved, >= 0.74 in sensor
-        noise, >= 0.86 among distractors, and under new lights 1 of 2603 had less than 0.65;
-        of those 10 mm / 10 deg or more off, 13 of 15 had 0.35-0.64 (the other two were 10 mm
-        off in z, which the outline hardly sees).
+        well as the part turned end for end.  Along approaches in the scenarios' scenes (seed
+        17, 50 each), estimates within 3 mm / 3 deg of the truth had >= 0.84 in the nominal
+        scene and with the part moved, >= 0.74 in sensor noise, >= 0.86 among distractors,
+        and under new lights 1 of 2603 had less than 0.65; of those 10 mm / 10 deg or more
+        off, 13 of 15 had 0.35-0.64 (the other two were 10 mm off in z, which the outline
+        hardly sees).
     max_height_error: largest difference (m) between a registration's change of standoff
         since the goal and the arm's ``height_change`` given to :meth:`estimate` that counts
         (0 = the arm's height is not used).

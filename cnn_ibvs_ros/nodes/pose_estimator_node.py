@@ -135,7 +135,7 @@ class PoseEstimatorNode(Node):
         self._last_estimate = None   # the latest Estimate, for diagnostics
         self._last_outline = None    # cnn_aligned: its outline check's fraction on that frame
         self._heights = HeightHistory()   # joint_states -> the camera's height in the arm's base
-        self._kinematics = None      # from robot_description: (URDF model, the joints it needs)
+        self._chain_joints = None    # robot_description: the joints camera_link's height needs
         self._goal_height = None     # the camera's height at the goal image, None: unknown
         self._last_height_change = None   # the latest frame's (diagnostics)
         self._reported_missing = 0
@@ -550,8 +550,10 @@ class PoseEstimatorNode(Node):
                                     "the arm's height is unknown")
             model = None
         with self._lock:
-            self._kinematics = None if model is None else (
-                model, {j.name for j in model.chain(link) if j.moving})
+            if model is None:
+                self._chain_joints, self._heights = None, HeightHistory()
+                return
+            self._chain_joints = {j.name for j in model.chain(link) if j.moving}
             # (forward kinematics only for the joint states a frame's lookup uses)
             self._heights = HeightHistory(
                 height=lambda positions: model.link_pose(link, positions)[2, 3])
@@ -559,11 +561,11 @@ class PoseEstimatorNode(Node):
     def _on_joints(self, msg):
         """joint_states: the arm's joints at the message's stamp, for the camera's height."""
         with self._lock:
-            kinematics = self._kinematics
-        if kinematics is None:
+            needed = self._chain_joints
+        if needed is None:
             return
         positions = dict(zip(msg.name, msg.position))
-        missing = kinematics[1] - positions.keys()
+        missing = needed - positions.keys()
         if missing:
             if self._throttle.ready('joints'):
                 self.get_logger().warn(f'joint_states lacks joints {sorted(missing)} of '
@@ -591,7 +593,7 @@ class PoseEstimatorNode(Node):
             return 'not used'
         if change is not None:
             return f'{1e3 * change:+.1f} mm since the goal'
-        if self._kinematics is None:
+        if self._chain_joints is None:
             return 'unknown: no robot_description with camera_link'
         if not len(self._heights):
             return 'unknown: no joint_states'

@@ -291,8 +291,9 @@ def add_arguments(parser):
                         help='folder for plots, the JSON report and the bag (default runs/demo-<time>)')
     parser.add_argument('--bag', action='store_true', help='record the run as a rosbag2 (MCAP) bag in --out')
     parser.add_argument('--no-plots', action='store_true', help='do not write per-trial plots')
-    parser.add_argument('--json', action='store_true', help='print the results as JSON instead of the table (plots are written as without; '
-                             'their paths go to stderr)')
+    parser.add_argument('--json', action='store_true',
+                        help='print the results as JSON instead of the table (the plots are '
+                             'written all the same; their paths go to stderr)')
     parser.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
                         type=_override, help='override a node parameter, e.g. '
                         "--set 'servo_controller.gains=[10.0, 10.0, 10.0, 10.0]' (repeatable)")
