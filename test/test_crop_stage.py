@@ -16,8 +16,9 @@ from cnn_ibvs_ros.learning import crop_stage
 from cnn_ibvs_ros.learning.checkpoint import CheckpointError, DEFAULT_MODEL_PATH
 from cnn_ibvs_ros.learning.classical import default_intrinsics
 from cnn_ibvs_ros.learning.crop_stage import (
-    CropStageEstimator, crop_labels, crop_width, decode_crop_outputs, encode_crop_labels,
-    half_turn_crops, load_crop_stage, part_centre_pixel, pose_from_crop, take_crop)
+    SCAN_STRIDE, CropStageEstimator, crop_labels, crop_width, decode_crop_outputs,
+    encode_crop_labels, half_turn_crops, load_crop_stage, part_centre_pixel, pose_from_crop,
+    take_crop)
 from cnn_ibvs_ros.learning.crop_training import crop_windows
 from cnn_ibvs_ros.learning.geometric_augment import project_part_points
 from cnn_ibvs_ros.learning.network import build_network
@@ -181,6 +182,53 @@ def test_frames_the_first_network_rejects_are_not_looked_at_again():
     estimator = CropStageEstimator(StubCNN([0, 0, 0.3, 0], 0.05), net, K, optimize=False)
     estimate = estimator.estimate(np.zeros((K['height'], K['width'], 3), np.uint8))
     assert not estimate.valid and not net.seen
+
+
+class BrightMiddleCropNet(torch.nn.Module):
+    """A 'crop network' sure of the part where its crop's middle is bright, and that puts the
+    part at the crop's centre, heading 0; records the batch sizes it sees."""
+
+    def __init__(self):
+        super().__init__()
+        self.weight = torch.nn.Parameter(torch.zeros(1))
+        self.seen = []
+
+    def forward(self, batch):
+        self.seen.append(len(batch))
+        middle = batch[:, :, 44:52, 44:52].mean(dim=(1, 2, 3))   # (white 2.0, black -2.0)
+        raw = torch.zeros(len(batch), 8)
+        raw[:, 3] = raw[:, 5] = 1.0
+        raw[:, 7] = 8.0 * (middle - 1.0)
+        return raw
+
+
+def test_a_scan_finds_the_part_anywhere_in_the_image_at_a_known_standoff():
+    """The scan tiles the whole image with crops SCAN_STRIDE of their width apart in one
+    batch, looks again at the most confident, and puts out the valid ones, best first; the
+    first network is not asked.  Nothing valid on a black frame; no crop at all at a
+    standoff outside DEPTH_LIMITS."""
+    depth = 0.3
+    step = SCAN_STRIDE * crop_width(depth, K)
+    tiles = [(u, v) for v in np.arange(step / 2, K['height'], step)
+             for u in np.arange(step / 2, K['width'], step)]
+    part = np.array(tiles[len(tiles) // 2 + 3])       # a tile's centre, far from the first's
+    image = np.zeros((K['height'], K['width'], 3), np.uint8)
+    lo, hi = np.round(part - 12).astype(int), np.round(part + 12).astype(int)
+    image[lo[1]:hi[1], lo[0]:hi[0]] = 255
+    net = BrightMiddleCropNet()
+    first = StubCNN([0.05, 0.05, 0.3, 0.0], 0.9)
+    first.estimate = None                             # (never asked)
+    estimator = CropStageEstimator(first, net, K, optimize=False)
+    found = estimator.scan(image, depth)
+    assert net.seen[0] == len(tiles) and net.seen[1:] == [1, 1, 1]   # keep 3, looked again
+    assert found and all(e.valid for e in found)
+    assert [e.confidence for e in found] == sorted((e.confidence for e in found), reverse=True)
+    centre, seen_depth = part_centre_pixel(found[0].pose, K)
+    np.testing.assert_allclose(centre, part, atol=1e-6)
+    assert seen_depth == pytest.approx(depth) and found[0].frame == PART_FRAME
+    assert estimator.scan(np.zeros_like(image), depth) == []
+    net.seen.clear()
+    assert estimator.scan(image, 2.0) == [] and not net.seen
 
 
 def test_bad_inputs_are_refused():

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from cnn_ibvs_ros.core.estimate import PART_FRAME, Estimate
+from cnn_ibvs_ros.core.pose import wrap_angle
 from cnn_ibvs_ros.learning.classical import default_intrinsics
 from cnn_ibvs_ros.learning import part_alignment
 from cnn_ibvs_ros.learning.geometric_augment import project_part_corners
@@ -360,6 +361,39 @@ def test_a_registration_not_bound_to_the_cnn_must_fit_the_outline_better(renders
     np.testing.assert_array_equal(estimate.pose, wild)
 
 
+@pytest.mark.parametrize('turned_fit, counts', [(0.92, False), (0.85, True)])
+def test_a_registration_not_bound_to_the_cnn_must_beat_the_part_turned_and_registered(
+        renders, monkeypatch, turned_fit, counts):
+    """A registration not bound to the CNN (from the last checked warp, the CNN wild) counts
+    only where the part turned end for end at its place, registered there itself, fits less
+    of its outline (a dim part under sensor noise: the turned outline left where it was fitted
+    0.05 worse than the turned part registered, and a lock half a turn off passed); one bound
+    to the CNN is not asked.  Here the outline fits 90 % near the true heading, and
+    ``turned_fit`` near the heading half a turn off."""
+    (goal_img, cur_img), (goal_true, cur_true) = renders
+    cnn = StubCNN()
+    estimator = PartAlignedEstimator(cnn)
+    wild = cur_true + [0.015, -0.01, 0.05, math.radians(25.0)]
+    cnn.poses = [(goal_true, True), (cur_true, True), (cur_true, True), (wild, True)]
+    goal = estimator.estimate_goal(goal_img)
+    assert estimator.estimate(cur_img).valid and estimator._last_good is not None
+
+    def fits(self, image, pose, level=None):
+        near_truth = abs(wrap_angle(pose[3] - cur_true[3])) < math.pi / 2
+        return (0.9 if near_truth else turned_fit), 0.5
+    monkeypatch.setattr(PartAlignedEstimator, '_outline_fits', fits)
+    estimator._track = None
+    assert estimator.estimate(cur_img).valid and estimator.last_stats['aligned']   # bound
+    estimator._track = None
+    estimate = estimator.estimate(cur_img)           # from the last warp alone
+    assert estimator.last_stats['aligned'] is counts
+    if counts:
+        error = _motion_error(estimate, goal, cur_true, goal_true)
+        assert np.all(np.abs(error[:2]) < 0.5e-3), error
+    else:
+        np.testing.assert_array_equal(estimate.pose, wild)
+
+
 def test_a_lock_lost_where_the_coarse_stage_refuses_is_found_where_the_part_was_seen(renders):
     """The lock lost while the coarse stage refuses the frame (a new light: the crop stage's
     crop centred centimetres off): the search from the last warp that passed the outline check
@@ -422,6 +456,57 @@ def test_a_cnn_centimetres_off_in_z_is_found_by_the_wide_search(renders):
     assert not estimate.valid and "outline does not fit" in estimate.reason
 
 
+class ScanningCropStage(StubCropStage):
+    """A coarse stage that can also scan the whole image at a standoff (as the crop stage):
+    records the standoffs and answers with the estimates it is given."""
+
+    def __init__(self):
+        super().__init__()
+        self.scans, self.scanned = [], []
+
+    def scan(self, image, depth):
+        self.scanned.append(depth)
+        return [Estimate(np.asarray(pose, float), True, 0.99, PART_FRAME, np.full(4, 1e-4))
+                for pose in self.scans.pop(0)]
+
+
+def test_a_part_the_coarse_stage_misplaces_is_found_by_its_scan_at_the_arms_standoff(renders):
+    """The coarse stage refuses a frame that shows the part (a new light: the first network
+    centimetres off, so the crop shows no part) and the part was not seen before: with the
+    arm's height known, the search thread scans the whole image at the arm's standoff and
+    searches around what the scan finds (its z replaced by the arm's), not bound to the
+    coarse stage; the next frame is registered from there and the crop stage's check there
+    decides.  A scan that finds only what fails the outline check leaves the frame refused,
+    and without the arm's height nothing is scanned."""
+    (goal_img, cur_img), (goal_true, cur_true) = renders
+    change = cur_true[2] - goal_true[2]
+    coarse = ScanningCropStage()
+    estimator = PartAlignedEstimator(coarse)
+    refused = cur_true + [0.03, -0.02, 0.0, 0.0]
+    coarse.poses = [(goal_true, True)] + [(refused, False)] * 5
+    coarse.scans = [[cur_true + [0.025, 0.02, 0.0, 0.0],          # beside the part: fails
+                     cur_true + [0.003, -0.002, 0.015, math.radians(3.0)]], [refused]]
+    coarse.near_valid = [True]
+    goal = estimator.estimate_goal(goal_img)
+    estimate = estimator.estimate(cur_img, change)      # refused while the search runs beside
+    assert not estimate.valid and estimator._wide is not None
+    estimator._wide.result()
+    estimate = estimator.estimate(cur_img, change)      # its warp, registered on this frame
+    assert estimate.valid and estimator.last_stats['recovered'], estimator.last_stats
+    assert coarse.scanned == [pytest.approx(goal.pose[2] + change)]
+    np.testing.assert_allclose(coarse.asked[-1], estimate.pose, atol=1e-3)   # checked there
+    error = _motion_error(estimate, goal, cur_true, goal_true)
+    assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
+    estimator._track = estimator._last_good = None      # lost; the scan finds only the wrong
+    assert not estimator.estimate(cur_img, change).valid
+    estimator._wide.result()
+    assert not estimator.estimate(cur_img, change).valid and not estimator.last_stats['aligned']
+    assert estimator._wide is None and len(coarse.scanned) == 2
+    estimator._wide = None
+    assert not estimator.estimate(cur_img).valid        # the arm's height unknown: no scan
+    assert estimator._wide is None and len(coarse.scanned) == 2
+
+
 def test_the_fine_stage_follows_z_where_the_part_is_square_to_the_pixels():
     """The goal taught with the part's edges square to the pixel grid, the part then moved
     and turned (part_moved, seed 17, trial 15): from the goal down by 1, 2 and 3 mm, the fine
@@ -456,10 +541,12 @@ def test_the_fine_stage_follows_z_where_the_part_is_square_to_the_pixels():
     assert np.all(np.abs(np.array(read[1:]) - read[0]) < 1e-3), np.round(np.array(read) * 1e3, 2)
 
 
-def test_frames_without_the_part_stay_refused_after_a_lock():
+@pytest.mark.parametrize('height_change', [None, 0.01], ids=['no arm', 'arm height'])
+def test_frames_without_the_part_stay_refused_after_a_lock(height_change):
     """The shipped models, locked on the part, then the lock lost: garbage frames (noise,
     black, white, flat colours, gradients) and the platform without the part stay invalid
-    through the search where the part was last seen."""
+    through the search where the part was last seen and, with the arm's height known,
+    through the crop stage's scan of the whole frame and the searches from what it found."""
     from cnn_ibvs_ros.learning.checkpoint import load_estimator
     from cnn_ibvs_ros.learning.crop_stage import load_crop_stage
     from cnn_ibvs_ros.learning.dataset_collect import synthetic_garbage
@@ -479,9 +566,14 @@ def test_frames_without_the_part_stay_refused_after_a_lock():
     finally:
         sim.close()
     for frame in frames:
-        assert estimator.estimate(image).valid and estimator.last_stats['aligned']
+        assert estimator.estimate(image, height_change).valid
+        assert estimator.last_stats['aligned']
         estimator._track = None                      # the lock lost
-        assert not estimator.estimate(frame).valid
+        assert not estimator.estimate(frame, height_change).valid
+        if height_change is not None:                # the searches' outcome, on this frame
+            assert estimator._wide is not None
+            estimator._wide.result()
+            assert not estimator.estimate(frame, height_change).valid
         assert estimator._track is None and not estimator.last_stats['aligned']
 
 

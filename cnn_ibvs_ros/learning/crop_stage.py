@@ -42,6 +42,10 @@ OFFSET_SCALE = 0.15    # (du, dv) normalised by this (fractions of the crop's wi
 LOG_DEPTH_SCALE = 0.10     # log(standoff ratio) normalised by this
 MAX_CENTRE_OFFSET = 0.2    # a crop counts as valid while the part's centre is this close
 DEPTH_LIMITS = (0.1, 1.0)  # m: standoffs a crop is taken at (outside: not looked at)
+# A scan of the whole image (CropStageEstimator.scan): crops this share of their width apart (a
+# crop is valid with the part's centre within MAX_CENTRE_OFFSET of its middle), and the most
+# confident ones looked at again.
+SCAN_STRIDE, SCAN_KEEP = 0.35, 3
 DEFAULT_CROP_MODEL_PATH = Path(__file__).parent / 'models' / 'crop.pt'
 
 
@@ -192,11 +196,38 @@ class CropStageEstimator:
         a tracked one): the first network is not run."""
         return self._estimate(np.asarray(image), pose, 1)
 
-    def _estimate(self, image, pose, passes):
+    def scan(self, image, depth, keep=SCAN_KEEP):
+        """The valid estimates, most confident first, of the part anywhere in ``image`` seen
+        from standoff ``depth`` (m, known: the arm's): crops tiled over the whole image
+        :data:`SCAN_STRIDE` of their width apart, in one batch, then the ``keep`` most
+        confident looked at again by a crop centred on each one's estimate (whose validity
+        decides).  For frames where the first network misplaces the part: under a light it
+        was not trained in it can be centimetres off while the crop there shows the part."""
+        image = np.asarray(image)
+        k = self._camera(image)
+        if not DEPTH_LIMITS[0] <= depth <= DEPTH_LIMITS[1]:
+            return []
+        step = SCAN_STRIDE * crop_width(depth, k)
+        height, width = image.shape[:2]
+        centres = [(u, v) for v in np.arange(step / 2, height, step)
+                   for u in np.arange(step / 2, width, step)]
+        crops = np.stack([take_crop(image, centre, depth, k) for centre in centres])
+        with torch.inference_mode():       # (a batch: the eager network)
+            raw = self.crop_net(preprocess(crops, (SIZE, SIZE), self.device))
+        labels, validity = decode_crop_outputs(raw.to('cpu', torch.float64).numpy())
+        found = [self._estimate(image, pose_from_crop(labels[i], centres[i], depth, k), 1)
+                 for i in np.argsort(-validity)[:keep]]
+        return sorted((e for e in found if e.valid), key=lambda e: -e.confidence)
+
+    def _camera(self, image):
+        """The intrinsics of ``image`` (the camera's, resized to its size)."""
         k = self.intrinsics
         if (image.shape[1], image.shape[0]) != (k['width'], k['height']):
-            k = scale_intrinsics(k, image.shape[1], image.shape[0])   # the camera, resized
-        pose, confidence = self.refine(image, pose, k, passes)
+            k = scale_intrinsics(k, image.shape[1], image.shape[0])
+        return k
+
+    def _estimate(self, image, pose, passes):
+        pose, confidence = self.refine(image, pose, self._camera(image), passes)
         reason, outside = '', self.cnn.outside_trained_range(pose)
         if confidence < self.min_confidence:
             reason = (f'part not (fully) in view: crop confidence {confidence:.2f} < '

@@ -40,17 +40,20 @@ decides validity either way: an invalid frame goes out invalid and ends the lock
 Recovering: where nothing near the CNN passes the outline check below (the coarse stage
 refuses the frame, or it is centimetres off: both seen under new lights), the search is not
 bound to the CNN: around the last warp that passed the check (where the arm last saw the
-part: it stopped there when its estimates were refused), then, with a valid coarse estimate,
-over a wide grid around it (scales 0.6-1.6, shifts of +-48 px), on a thread of its own while
-the frames go on refused.  What it finds counts only after the outline check and the coarse
-stage's own check at the pose found (``estimate_near``), as a tracked frame does; a coarse
-stage without such a check (a plain CNN) is never searched beyond.
+part: it stopped there when its estimates were refused), then on a thread of its own while
+the frames go on refused: with the arm's height known, around what the coarse stage's scan of
+the whole frame at the arm's standoff finds (``scan``: the crop stage), and with a coarse pose,
+over a wide grid around it (scales 0.6-1.6, shifts of +-48 px).  What it finds counts only
+after the outline check and the coarse stage's own check at the pose found
+(``estimate_near``), as a tracked frame does; a coarse stage without such a check (a plain
+CNN) is never searched beyond.
 
 Last, every estimate that would go out valid is verified against the part's model: its
 outline, projected at the estimated pose, must lie on the frame's edges (``min_pose_outline``
 of its points within 1 px of one, and no worse than the part turned end for end by more than
 ``TURNED_MARGIN``; for a registration not bound to the CNN ``UNBOUND_MARGIN`` more, since false
-locks a few mm off in z still fit 0.67-0.78, and no worse than turned at all).  A new light can
+locks a few mm off in z still fit 0.67-0.78, no worse than turned at all, and better than the
+part turned end for end and registered there itself).  A new light can
 send the CNN wild and the registration with it, onto the part turned half or a quarter turn or
 onto a scale 16 % off, where the goal's points still find edges enough; the part's outline does
 not (it fits at the truth).
@@ -503,20 +506,25 @@ class PartAlignedEstimator:
     def _recover(self, image, near, cnn_pose=None):
         """Where nothing near the CNN passes the outline check (the coarse stage refused the
         frame, or it is centimetres off): the search not bound to the CNN, around the last
-        warp that passed the check (where the arm last saw the part), then around the CNN's
-        ``cnn_pose`` (a valid one) over :data:`WIDE_GRID`.  What it finds must pass the outline
-        check by ``UNBOUND_MARGIN`` more, then the coarse stage's own check at the pose found
-        (``near``: the crop stage), as a tracked frame does.  (estimate, its outline fits), or
-        None (nothing passed, no stage to check with, or the outline check off)."""
+        warp that passed the check (where the arm last saw the part), then on a thread of its
+        own (:meth:`_wide_search`) from the coarse stage's scan of the whole image at the arm's
+        standoff (where the arm's height is known and the coarse stage scans: the crop stage)
+        and around the CNN's ``cnn_pose`` (a valid one, or one refused for its standoff) over
+        :data:`WIDE_GRID`.  What it finds must pass the outline check by ``UNBOUND_MARGIN``
+        more, then the coarse stage's own check at the pose found (``near``: the crop stage),
+        as a tracked frame does.  (estimate, its outline fits), or None (nothing passed, no
+        stage to check with, or the outline check off)."""
         if near is None or not self.min_pose_outline:
             return None
         goal_pose, _, _, k = self._goal
         best = None
         if self._last_good is not None:
             best = self._search(image, [self._last_good], None)
-        if not self._passes(best, unbound=True) and cnn_pose is not None:
-            best = self._wide_search(image, warp_from_motion(
-                relative_motion(cnn_pose, goal_pose), goal_pose[2], k['fx']))
+        scans = self._height is not None and getattr(self.cnn, 'scan', None) is not None
+        if not self._passes(best, unbound=True) and (cnn_pose is not None or scans):
+            best = self._wide_search(image, None if cnn_pose is None else warp_from_motion(
+                relative_motion(cnn_pose, goal_pose), goal_pose[2], k['fx']),
+                self._at_arm_z(goal_pose)[2] if scans else None)
         if not self._passes(best, unbound=True):
             return None
         pose = compose_motion(goal_pose, motion_from_warp(best[0], goal_pose[2], k['fx']))
@@ -527,21 +535,25 @@ class PartAlignedEstimator:
         self.last_stats.update(aligned=True, recovered=True, inliers=best[1], rms_px=best[2])
         return Estimate(pose, True, check.confidence, PART_FRAME, ALIGNED_SIGMA ** 2), best[3]
 
-    def _wide_search(self, image, start):
-        """The wide search around ``start`` (the CNN's warp) runs on a thread of its own: it
-        takes several frames' time, and the frames go on meanwhile (refused: the arm stands
-        still).  Started from this frame where none runs; once it has found a registration
-        that passes the check, the search from that warp on this frame (the part has not moved
-        relative to the still camera), or None until then and where it found none.  (The
-        search filters by the arm's height of the frame at hand, the still arm's; what it
+    def _wide_search(self, image, start, depth=None):
+        """The searches of :meth:`_find` (around what the coarse stage's scan of this frame at
+        standoff ``depth`` finds, and around ``start``, the CNN's warp) run on a thread of
+        their own: they take several frames' time, and the frames go on meanwhile (refused:
+        the arm stands still).  Started from this frame where none runs (the scan runs here:
+        the networks stay on the calling thread); once they have found a registration that
+        passes the check, the search from that warp on this frame (the part has not moved
+        relative to the still camera), or None until then and where they found none.  (The
+        searches filter by the arm's height of the frame at hand, the still arm's; what they
         found counts only after the search on this frame, filtered by this frame's.)"""
         if self._wide is None:
             if self._searcher is None:     # (at normal priority, under a real-time node)
                 self._searcher = ThreadPoolExecutor(
                     max_workers=1, thread_name_prefix='part_alignment_wide',
                     initializer=set_background_policy)
-            self._wide = self._searcher.submit(self._search, np.array(image), [start], None,
-                                               (), True)
+            scanned = [] if depth is None else [
+                np.array([*found.pose[:2], depth, found.pose[3]])   # (the scan's standoff)
+                for found in self.cnn.scan(image, depth)]
+            self._wide = self._searcher.submit(self._find, np.array(image), start, scanned)
             return None
         if not self._wide.done():
             return None
@@ -549,6 +561,20 @@ class PartAlignedEstimator:
         found = search.result()
         return (self._search(image, [found[0]], None) if self._passes(found, unbound=True)
                 else None)
+
+    def _find(self, image, start, scanned):
+        """On the search thread: the first registration not bound to the CNN that passes the
+        outline check as an unbound one, searched as the acquisition does around each of the
+        ``scanned`` poses (the coarse stage's scan, most confident first), then the wide
+        search around ``start`` (None: none); else the last one tried (or None)."""
+        goal_pose, _, _, k = self._goal
+        best = None
+        for pose in scanned:
+            best = self._search(image, [warp_from_motion(relative_motion(pose, goal_pose),
+                                                         goal_pose[2], k['fx'])], None)
+            if self._passes(best, unbound=True):
+                return best
+        return best if start is None else self._search(image, [start], None, (), True)
 
     def _passes(self, best, unbound=False):
         """Whether a registration (:meth:`_best`) counts and passed the outline check (as
@@ -636,9 +662,27 @@ class PartAlignedEstimator:
                 fits = self._outline_fits(image, compose_motion(
                     goal_pose, motion_from_warp(warp, goal_pose[2], k['fx'])), level)
                 found[i] = ((warp, inliers, rms, fits), unbound)
-                if self._fit_holds(fits, unbound):
+                if self._fit_holds(fits, unbound) and not (
+                        unbound and self._turned_fits_as_well(image, warp, fits[0])):
                     return found[i][0]
         return next((result for result, unbound in found if not unbound), None)
+
+    def _turned_fits_as_well(self, image, warp, fraction):
+        """Whether the part turned end for end where registration ``warp`` puts it, itself
+        registered there (coarse to fine), has at least ``fraction`` of its outline on an
+        edge of ``image``: then nothing tells an unbound registration's heading (a dim part,
+        sensor noise: the outline turned and left where it was can fit a little worse than
+        the turned part does once registered)."""
+        goal_pose, points, normals, k = self._goal
+        turned = part_turned(compose_motion(goal_pose, motion_from_warp(warp, goal_pose[2],
+                                                                        k['fx'])))
+        start = warp_from_motion(relative_motion(turned, goal_pose), goal_pose[2], k['fx'])
+        pyramid = self._search_region(image, [points @ start[:, :2].T + start[:, 2]], k)
+        result = register(points, normals, pyramid, start, MAX_SETTLE, SETTLED_PX)
+        if result is None:
+            return False
+        pose = compose_motion(goal_pose, motion_from_warp(result[0], goal_pose[2], k['fx']))
+        return self._outline_fits(image, pose, pyramid[-1])[0] >= fraction
 
     def _agrees(self, motion, cnn_motion):
         """Whether an alignment's ``motion`` is within ``max_correction`` of the CNN's."""
