@@ -223,7 +223,7 @@ def test_a_track_outlives_a_wild_cnn_but_not_an_invalid_one(renders, monkeypatch
     (goal_img, cur_img), (goal_true, cur_true) = renders
     cnn = StubCNN()
     estimator = PartAlignedEstimator(cnn)
-    wild = cur_true + [0.015, -0.01, 0.05, math.radians(25.0)]   # beyond max_correction
+    wild = cur_true + WILD
     cnn.poses = [(goal_true, True), (cur_true, True), (wild, True), (cur_true, False),
                  (cur_true, True)]
     goal = estimator.estimate_goal(goal_img)
@@ -310,17 +310,28 @@ def test_a_lost_track_is_acquired_again(renders):
     assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
 
 
+WILD = np.array([0.015, -0.01, 0.05, math.radians(25.0)])   # a CNN beyond max_correction
+
+
+def _locked_then(renders, *poses):
+    """A fine stage on a StubCNN, its goal set and the current render aligned from the CNN's
+    true pose; the CNN then says the valid ``poses`` -> (estimator, goal estimate)."""
+    (goal_img, cur_img), (goal_true, cur_true) = renders
+    cnn = StubCNN()
+    estimator = PartAlignedEstimator(cnn)
+    cnn.poses = [(goal_true, True), (cur_true, True)] + [(pose, True) for pose in poses]
+    goal = estimator.estimate_goal(goal_img)
+    assert estimator.estimate(cur_img).valid and estimator._last_good is not None
+    return estimator, goal
+
+
 def test_a_lost_track_is_found_again_where_it_was_checked_last_whatever_the_cnn_says(renders):
     """The lock lost while the CNN is wild (a new light: beyond max_correction, and its own
     pose refused by the outline check): acquired again from the last warp that passed the
     check, the arm's last view of the part, not bound to the CNN."""
     (goal_img, cur_img), (goal_true, cur_true) = renders
-    cnn = StubCNN()
-    estimator = PartAlignedEstimator(cnn)
-    wild = cur_true + [0.015, -0.01, 0.05, math.radians(25.0)]
-    cnn.poses = [(goal_true, True), (cur_true, True), (wild, True), (wild, True)]
-    goal = estimator.estimate_goal(goal_img)
-    assert estimator.estimate(cur_img).valid and estimator._last_good is not None
+    wild = cur_true + WILD
+    estimator, goal = _locked_then(renders, wild, wild)
     estimator._track = None                          # the lock lost
     estimate = estimator.estimate(cur_img)
     assert estimate.valid and estimator.last_stats['aligned']
@@ -342,12 +353,8 @@ def test_a_registration_not_bound_to_the_cnn_must_fit_the_outline_better(renders
     turned end for end (nothing else vouches for its heading: a registration half a turn off
     fitted 0.81 against 0.85 turned)."""
     (goal_img, cur_img), (goal_true, cur_true) = renders
-    cnn = StubCNN()
-    estimator = PartAlignedEstimator(cnn)
-    wild = cur_true + [0.015, -0.01, 0.05, math.radians(25.0)]
-    cnn.poses = [(goal_true, True), (cur_true, True), (cur_true, True), (wild, True)]
-    estimator.estimate_goal(goal_img)
-    assert estimator.estimate(cur_img).valid and estimator._last_good is not None
+    wild = cur_true + WILD
+    estimator, _ = _locked_then(renders, cur_true, wild)
     monkeypatch.setattr(PartAlignedEstimator, '_outline_fits', lambda self, *_: fits)
     fraction, turned = fits
     assert (0.65 < fraction < 0.65 + part_alignment.UNBOUND_MARGIN
@@ -371,12 +378,8 @@ def test_a_registration_not_bound_to_the_cnn_must_beat_the_part_turned_and_regis
     to the CNN is not asked.  Here the outline fits 90 % near the true heading, and
     ``turned_fit`` near the heading half a turn off."""
     (goal_img, cur_img), (goal_true, cur_true) = renders
-    cnn = StubCNN()
-    estimator = PartAlignedEstimator(cnn)
-    wild = cur_true + [0.015, -0.01, 0.05, math.radians(25.0)]
-    cnn.poses = [(goal_true, True), (cur_true, True), (cur_true, True), (wild, True)]
-    goal = estimator.estimate_goal(goal_img)
-    assert estimator.estimate(cur_img).valid and estimator._last_good is not None
+    wild = cur_true + WILD
+    estimator, goal = _locked_then(renders, cur_true, wild)
 
     def fits(self, image, pose, level=None):
         near_truth = abs(wrap_angle(pose[3] - cur_true[3])) < math.pi / 2
