@@ -535,7 +535,7 @@ class PartAlignedEstimator:
         self.last_stats.update(aligned=True, recovered=True, inliers=best[1], rms_px=best[2])
         return Estimate(pose, True, check.confidence, PART_FRAME, ALIGNED_SIGMA ** 2), best[3]
 
-    def _wide_search(self, image, start, depth=None):
+    def _wide_search(self, image, start, depth):
         """The searches of :meth:`_find` (around what the coarse stage's scan of this frame at
         standoff ``depth`` finds, and around ``start``, the CNN's warp) run on a thread of
         their own: they take several frames' time, and the frames go on meanwhile (refused:
@@ -564,17 +564,17 @@ class PartAlignedEstimator:
 
     def _find(self, image, start, scanned):
         """On the search thread: the first registration not bound to the CNN that passes the
-        outline check as an unbound one, searched as the acquisition does around each of the
-        ``scanned`` poses (the coarse stage's scan, most confident first), then the wide
-        search around ``start`` (None: none); else the last one tried (or None)."""
+        outline check as an unbound one (what an unbound :meth:`_search` returns), searched
+        as the acquisition does around each of the ``scanned`` poses (the coarse stage's
+        scan, most confident first), then the wide search around ``start``; None where
+        none passes (or no ``start``)."""
         goal_pose, _, _, k = self._goal
-        best = None
         for pose in scanned:
             best = self._search(image, [warp_from_motion(relative_motion(pose, goal_pose),
                                                          goal_pose[2], k['fx'])], None)
-            if self._passes(best, unbound=True):
+            if best is not None:
                 return best
-        return best if start is None else self._search(image, [start], None, (), True)
+        return None if start is None else self._search(image, [start], None, (), True)
 
     def _passes(self, best, unbound=False):
         """Whether a registration (:meth:`_best`) counts and passed the outline check (as
