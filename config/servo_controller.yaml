@@ -7,11 +7,12 @@
     # per-frame gain gain/30 = 0.33 at 30 Hz estimates.  Bounded by 0.5 * estimate_rate.
     gains: [10.0, 10.0, 10.0, 10.0]
     # Per-axis speed limits, m/s for x, y, z and rad/s for rz; each axis is clamped on its own.
-    # At most the simulator's clamps (0.25 m/s, 1.5 rad/s).  0.1 m/s bounds the travel after a
-    # node dies to 9-14 mm (50 ms of command_timeout + the command in flight, 0.17 m/s
-    # diagonally; docs/safety.md); 0.25 m/s converges faster from far (median 13-14 steps from the
-    # demo's starts, against 18-20) but travels 22-36 mm.
-    max_speed: [0.1, 0.1, 0.1, 1.0]
+    # At most the simulator's clamps (0.25 m/s, 1.5 rad/s).
+    max_speed: [0.17, 0.17, 0.17, 1.5]
+    # Limit on the norm of (vx, vy, vz), m/s (<= 0.433): above it the three are scaled down
+    # together, the direction kept.  0.17 m/s in any direction bounds the travel after a node
+    # dies to 9-14 mm (50 ms of command_timeout + the command in flight; docs/safety.md).
+    max_linear_speed: 0.17
     # Convergence: every |e| under these (0.5 mm, 0.5 mm, 0.5 mm, 0.2 deg) for converge_cycles
     # consecutive estimates, or (converge_on_mean) their mean, where the estimates' variances
     # resolve the tolerances in a mean of converge_cycles; left again only when some |e| (of

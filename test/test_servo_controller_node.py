@@ -323,6 +323,8 @@ def test_bad_parameters_are_rejected(harness):
            Parameter('gains', value=[1e6, 1.0, 1.0, 1.0]),
            Parameter('max_speed', value=[0.1, 0.1, 0.1]),
            Parameter('max_speed', value=[1.0, 0.1, 0.1, 0.5]),
+           Parameter('max_linear_speed', value=0.0),
+           Parameter('max_linear_speed', value=1.0),
            Parameter('input_timeout', value=0.0),
            Parameter('input_timeout', value=1e9),
            Parameter('watchdog_rate', value=-1.0),

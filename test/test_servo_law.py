@@ -61,6 +61,34 @@ def test_each_axis_is_clamped_to_its_own_limit():
     np.testing.assert_allclose(v, [-0.1, 0.2, -0.01, 0.6])
 
 
+def test_the_linear_velocity_is_scaled_down_to_its_norm_limit_with_its_direction_kept():
+    v = proportional_velocity([0.01, 0.0, -0.02, 0.05], gains=[10.0] * 4,
+                              max_speed=[0.25, 0.25, 0.25, 1.0], max_linear_speed=0.17)
+    assert np.linalg.norm(v[:3]) == pytest.approx(0.17)
+    np.testing.assert_allclose(v[:3] / np.linalg.norm(v[:3]), [-1.0, 0.0, 2.0] / np.sqrt(5.0))
+    assert v[3] == pytest.approx(-0.5)                 # the yaw rate keeps its own limit
+    slow = proportional_velocity([0.01, 0.0, -0.01, 0.0], [10.0] * 4, [0.25] * 4, 0.17)
+    np.testing.assert_allclose(slow, [-0.1, 0.0, 0.1, 0.0])   # under the limit: untouched
+
+
+def test_no_command_of_the_default_law_is_faster_than_its_linear_limit_in_any_direction():
+    # What bounds the travel after a node dies (docs/safety.md) is the speed, whichever way
+    # the camera goes: a diagonal start is no faster than one along an axis.
+    cfg = ServoConfig()
+    rng = np.random.default_rng(3)
+    speeds = []
+    for error in rng.uniform(-0.06, 0.06, (200, 3)):
+        ctrl = ServoController(cfg, enabled=True)
+        ctrl.set_goal((0.0, 0.0, 0.3, 0.0), FRAME)
+        pose = (error[0], error[1], 0.3 + error[2], 0.2)
+        ctrl.update(0.0, est(pose, 0.0))
+        out = ctrl.update(0.03, est(pose, 0.03))
+        assert out.state is ServoState.SERVOING
+        speeds.append(np.linalg.norm(out.command[:3]))
+    assert max(speeds) == pytest.approx(cfg.max_linear_speed)
+    assert max(speeds) <= cfg.max_linear_speed + 1e-12
+
+
 def test_rz_error_wraps_across_pi():
     ctrl = make()
     ctrl.set_goal((0.4, 0.0, 0.35, math.radians(179.0)), FRAME)
@@ -392,6 +420,9 @@ def test_config_changes_apply_on_the_next_update():
     ('gains', 'abcd', 'list of 4 numbers'),
     ('max_speed', (0.1, 0.1, 0.0, 0.6), 'max_speed must be > 0'),
     ('max_speed', (0.3, 0.1, 0.1, 0.6), "simulator's clamps"),
+    ('max_linear_speed', 0.0, 'max_linear_speed must be > 0'),
+    ('max_linear_speed', 0.5, r'max_linear_speed must be > 0 and <= 0.433'),
+    ('max_linear_speed', math.inf, 'max_linear_speed'),
     ('tolerances', (0.001, 0.001, math.nan, 0.01), 'finite'),
     ('converge_cycles', 0, 'converge_cycles'),
     ('converge_cycles', 2.5, 'converge_cycles'),

@@ -1,5 +1,6 @@
 """The mh5_sim node in-process: topics arrive, commands move the arm, stale ones halt it."""
 import math
+import time
 
 import numpy as np
 import pytest
@@ -122,6 +123,22 @@ def test_a_late_command_is_cut_short_by_its_stamp(rig, spin):
     moved = sim.sim.camera_pose()[0] - start[0]
     assert moved < 0.1 * 0.01 + 1.5e-3              # at most ~10 ms of motion
     assert moved < 0.1 * 0.05 - 1.5e-3              # not command_timeout's 50 ms
+
+
+def test_a_tick_takes_the_command_waiting_for_it(rig):
+    """Where ticks come back to back the executor runs the tick's timer before the command's
+    subscription; the tick takes a waiting command itself, so it moves the arm in that tick.
+    (Nothing spins here: without the take the command is never applied.)"""
+    sim, probe, got, cmd = rig
+    start = sim.sim.camera_pose()
+    cmd.publish(_twist(probe, vx=0.1))
+    deadline = time.monotonic() + 5.0
+    while not sim.sim.command.any() and time.monotonic() < deadline:
+        time.sleep(0.002)                    # (delivery runs on DDS's threads)
+        sim._tick()
+    assert sim.sim.command[0] == pytest.approx(0.1)
+    moved = sim.sim.camera_pose()[0] - start[0]
+    assert moved == pytest.approx(0.1 / 50.0, rel=0.25)     # one tick of 20 ms at 0.1 m/s
 
 
 @pytest.mark.parametrize('bad', [dict(vx=math.nan), dict(wz=math.inf), dict(vx=0.05, frame='tool0'),

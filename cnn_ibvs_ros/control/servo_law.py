@@ -7,7 +7,9 @@ error e = r_c - r* (Rz wrapped to (-pi, pi]) the velocity in the reference frame
     v_i = clip(-gain_i * e_i, -max_speed_i, +max_speed_i),   i in (x, y, z, rz)
 
 with gains in 1/s, so v is in m/s and rad/s.  Each axis is clamped on its own, which keeps the
-four loops decoupled as in the paper.  It is sent in ``command_frame``: ``camera_optical_frame``
+four loops decoupled as in the paper; then the linear part (vx, vy, vz) is scaled down as a
+whole, its direction kept, to a norm of at most ``max_linear_speed``: the speed, whichever way
+the camera goes, is what bounds the travel after a node dies.  It is sent in ``command_frame``: ``camera_optical_frame``
 (any reference frame: v is turned by the current heading, so it reduces e for any part yaw) or
 ``base_link`` (only when the reference frame is ``base_link``: the paper's formulation).
 
@@ -66,6 +68,7 @@ from cnn_ibvs_ros.core.pose import pose_error, wrap_angle
 # Hard bounds (the MH5 simulator's own clamps): no configuration may command more than this.
 MAX_LINEAR_SPEED = 0.25      # m/s per axis
 MAX_ANGULAR_SPEED = 1.5      # rad/s
+MAX_LINEAR_NORM = math.sqrt(3.0) * MAX_LINEAR_SPEED   # m/s, all three axes at their clamps
 # Per-estimate gain gain/estimate_rate must stay below this: with a frame of delay the loop
 # e[k+1] = e[k] - K e[k-1] is stable for K < 1; 0.5 leaves room for a second frame.
 MAX_FRAME_GAIN = 0.5
@@ -127,6 +130,8 @@ class ServoConfig:
     gains: P gains lambda_i in 1/s, 0 <= gain <= MAX_FRAME_GAIN * estimate_rate.
     max_speed: per-axis speed limits, m/s for x, y, z and rad/s for rz (0 < s <= the hard
         bounds MAX_LINEAR_SPEED / MAX_ANGULAR_SPEED).
+    max_linear_speed: limit on the norm of (vx, vy, vz), m/s (0 < s <= MAX_LINEAR_NORM); above
+        it the three are scaled down together.
     tolerances: convergence tolerances on |e_i|, m and rad (> 0).
     converge_cycles: consecutive in-tolerance estimates needed to declare convergence (>= 1).
     converge_on_mean: converge on the mean of the last ``converge_cycles`` errors (Rz: their
@@ -152,9 +157,12 @@ class ServoConfig:
         since (see the module docstring).
 
     Default speed limits: after a node dies the command in flight still arrives and acts for
-    the simulator's command_timeout (50 ms); at 0.1 m/s per axis (0.17 m/s diagonally) that
-    is 9 mm of travel, 14 mm with a frame of delivery delay (the simulator's 0.25 m/s clamps:
-    22 and 36 mm).  docs/safety.md has the measurements and the cost in convergence speed.
+    the simulator's command_timeout (50 ms); at 0.17 m/s in any direction (the norm limit)
+    that is 9 mm of travel, 14 mm with a frame of delivery delay, as with the earlier 0.1 m/s
+    per axis (0.17 m/s diagonally, but 0.1 m/s along an axis; the simulator's 0.25 m/s clamps
+    on every axis: 22 and 36 mm).  Rz runs at the simulator's 1.5 rad/s: a turn about the
+    optical axis does not move the camera.  docs/safety.md has the measurements and the cost
+    in convergence speed.
 
     Default gains, chosen by measurement (`cnn_ibvs demo`, README): at 30 Hz the per-frame gain
     is K = gain / 30 = 0.33; without delay e[k+1] = (1 - K) e[k], and the predictor keeps it so
@@ -162,7 +170,8 @@ class ServoConfig:
     """
 
     gains: tuple = (10.0, 10.0, 10.0, 10.0)
-    max_speed: tuple = (0.1, 0.1, 0.1, 1.0)
+    max_speed: tuple = (0.17, 0.17, 0.17, 1.5)
+    max_linear_speed: float = 0.17
     tolerances: tuple = (0.0005, 0.0005, 0.0005, math.radians(0.2))
     converge_cycles: int = 5
     converge_on_mean: bool = True
@@ -192,6 +201,7 @@ class ServoConfig:
         if any(not 0.0 < s <= top for s, top in zip(self.max_speed, limits)):
             raise ValueError(f'max_speed must be > 0 and <= {list(limits)} (m/s, rad/s: the '
                              f'simulator\'s clamps), got {list(self.max_speed)}')
+        _positive('max_linear_speed', self.max_linear_speed, MAX_LINEAR_NORM, ' m/s')
         if any(t <= 0.0 for t in self.tolerances):
             raise ValueError(f'tolerances must be > 0 (m, rad), got {list(self.tolerances)}')
         cycles = self.converge_cycles
@@ -224,10 +234,17 @@ class ServoConfig:
                              f"another reference frame's axes must go out in '{CAMERA_FRAME}'")
 
 
-def proportional_velocity(error, gains, max_speed):
-    """v = -gains * error, each axis clamped to +-max_speed (paper eq. 9-12 with saturation)."""
+def proportional_velocity(error, gains, max_speed, max_linear_speed=math.inf):
+    """v = -gains * error, each axis clamped to +-max_speed (paper eq. 9-12 with saturation),
+    then the linear part (vx, vy, vz) scaled down as a whole, its direction kept, to a norm of
+    at most ``max_linear_speed``."""
     limit = np.asarray(max_speed, dtype=float)
-    return np.clip(-np.asarray(gains, dtype=float) * np.asarray(error, dtype=float), -limit, limit)
+    velocity = np.clip(-np.asarray(gains, dtype=float) * np.asarray(error, dtype=float),
+                       -limit, limit)
+    norm = float(np.linalg.norm(velocity[:3]))
+    if norm > max_linear_speed:
+        velocity[:3] *= max_linear_speed / norm
+    return velocity
 
 
 def in_command_frame(velocity, heading, command_frame):
@@ -414,7 +431,7 @@ class ServoController:
             self._track_convergence(error, sample.variances)
         predicted, note = self._predicted_pose(ros_now)
         velocity = proportional_velocity(pose_error(predicted, self._goal), cfg.gains,
-                                         cfg.max_speed)
+                                         cfg.max_speed, cfg.max_linear_speed)
         if self._converged:
             state = ServoState.CONVERGED
             reason = f'holding within tolerance, e: {format_error(error)}{note}'

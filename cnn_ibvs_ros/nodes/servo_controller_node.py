@@ -39,16 +39,16 @@ from cnn_ibvs_ros.core.pose import DOF_NAMES
 from cnn_ibvs_ros.core.realtime import DEFAULT_PRIORITY, MAX_PRIORITY, check_priority
 from cnn_ibvs_ros.core.timing import StageTimes
 from cnn_ibvs_ros.control.servo_law import (MAX_FRAME_GAIN, MAX_INPUT_TIMEOUT, MAX_JUMP_TOLERANCE,
-                                    MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED, Sample, ServoConfig,
-                                    ServoController, ServoState, format_pose)
+                                    MAX_ANGULAR_SPEED, MAX_LINEAR_NORM, MAX_LINEAR_SPEED, Sample,
+                                    ServoConfig, ServoController, ServoState, format_pose)
 
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 LATEST_ESTIMATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
                                  durability=DurabilityPolicy.VOLATILE)
-CONFIG_FIELDS = ('gains', 'max_speed', 'tolerances', 'converge_cycles', 'converge_on_mean',
-                 'hysteresis', 'input_timeout', 'estimate_rate', 'jump_tolerance',
-                 'trusted_min', 'trusted_max', 'reference_frame', 'command_frame',
+CONFIG_FIELDS = ('gains', 'max_speed', 'max_linear_speed', 'tolerances', 'converge_cycles',
+                 'converge_on_mean', 'hysteresis', 'input_timeout', 'estimate_rate',
+                 'jump_tolerance', 'trusted_min', 'trusted_max', 'reference_frame', 'command_frame',
                  'delay_compensation', 'reanchor_after')
 DIAGNOSTIC_LEVELS = {
     ServoState.DISABLED: DiagnosticStatus.OK,
@@ -75,6 +75,9 @@ def _parameter_table():
          f'(0 <= gain <= {MAX_FRAME_GAIN:g} * estimate_rate)'),
         ('max_speed', list(cfg.max_speed), f'per-axis speed limits [x, y, z, rz] in m/s, m/s, '
          f'm/s, rad/s (> 0, <= {MAX_LINEAR_SPEED:g} m/s and {MAX_ANGULAR_SPEED:g} rad/s)'),
+        ('max_linear_speed', cfg.max_linear_speed, f'limit on the norm of the linear velocity '
+         f'(m/s, > 0, <= {MAX_LINEAR_NORM:.3g}): above it vx, vy, vz are scaled down together, '
+         f'the direction kept; it bounds the travel after a node dies'),
         ('tolerances', list(cfg.tolerances),
          'convergence tolerances on |e| [x, y, z, rz] in m, m, m, rad (> 0)'),
         ('converge_cycles', cfg.converge_cycles,

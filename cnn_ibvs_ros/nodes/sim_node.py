@@ -1,9 +1,9 @@
 """The ``mh5_sim`` node: the MuJoCo MH5 and its eye-in-hand camera on ROS 2 topics.
 
 A thin wrapper around :class:`cnn_ibvs_ros.simulation.sim.MH5Sim`.  One wall-clock timer at
-``camera_rate`` advances the physics by one camera period, publishes ``/clock`` (so every
-other node can run with ``use_sim_time``), the camera image and info, ``joint_states`` and the
-ground-truth camera pose.  The node itself runs on wall time; it owns the simulated clock.
+``camera_rate`` takes the latest ``cmd_twist``, advances the physics by one camera period,
+publishes ``/clock`` (so every other node can run with ``use_sim_time``), the camera image and
+info, ``joint_states`` and the ground-truth camera pose.  The node itself runs on wall time; it owns the simulated clock.
 """
 import json
 import math
@@ -133,7 +133,8 @@ class MH5SimNode(Node):
         self._part_truth_pub = self.create_publisher(PoseStamped, 'ground_truth/part_pose', 10)
         self._clock_pub = self.create_publisher(Clock, '/clock', 10)
         # depth 1: only the newest command counts; a backlog would keep a dead controller's arm moving
-        self.create_subscription(TwistStamped, 'cmd_twist', self._on_command, 1)
+        self._command_sub = self.create_subscription(TwistStamped, 'cmd_twist',
+                                                     self._on_command, 1)
         self.create_subscription(PoseStamped, '~/teleport', self._on_teleport, 10)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(Trigger, '~/teleport_random', self._on_teleport_random)
@@ -310,8 +311,24 @@ class MH5SimNode(Node):
     def _tick(self):
         if not self.context.ok():      # shutting down (Ctrl-C): publishing would raise
             return
+        self._take_pending_command()
         self.sim.advance(1.0 / self._param('camera_rate'))
         self._publish_state()
+
+    def _take_pending_command(self):
+        """Apply a ``cmd_twist`` that is waiting to be taken before the physics advances.
+
+        The executor runs a ready timer before a ready subscription, so where ticks come back
+        to back (a host that cannot keep the camera rate) a command sent while a frame rendered
+        would wait out the next tick: it acted a frame late, and, capped by its stamp, for half
+        a frame (measured: the arm made ~70 % of the commanded motion, two frames late).  Taken
+        here, as ``rclpy.wait_for_message`` takes one, it acts from this tick.
+        """
+        sub = self._command_sub
+        with sub.handle:
+            taken = sub.handle.take_message(sub.msg_type, sub.raw)
+        if taken is not None:
+            self._on_command(taken[0])
 
     def _publish_state(self):
         stamp = _stamp(self.sim.time)
