@@ -7,7 +7,7 @@ import pytest
 from cnn_ibvs_ros.core.estimate import reference_to_optical
 from cnn_ibvs_ros.control.servo_law import (Sample, ServoConfig, ServoController, ServoState,
                                     format_error, in_command_frame, mean_error,
-                                    proportional_velocity)
+                                    proportional_velocity, scatter_is_noise)
 
 GOAL = (0.40, 0.00, 0.35, 0.0)
 FRAME = 'part'
@@ -336,19 +336,52 @@ def test_convergence_needs_consecutive_cycles(on_mean, outlier):
     assert ctrl.update(0.6).converged
 
 
+NOISY = np.array([1.5e-3, 1.5e-3, 1.5e-3, 0.01]) ** 2     # a mean of 4 resolves 1 mm / 0.01
+
+
 @pytest.mark.parametrize('on_mean, variances, converges', [
-    (True, PRECISE, True), (False, PRECISE, False),
+    (True, NOISY, True), (False, NOISY, False),
+    (True, PRECISE, False),           # 1.5 mm either side is not the noise of 0.2 mm estimates
     (True, np.array([5e-3, 5e-3, 5e-3, 0.05]) ** 2, False),    # the mean cannot resolve 1 mm
+    (True, np.zeros(4), False),                                 # ROS's zero: unknown
     (True, None, False)])                                       # (variances unknown)
 def test_the_mean_of_noisy_errors_converges_where_each_of_them_does_not(on_mean, variances,
                                                                        converges):
     """Errors alternating 1.5 mm either side of the goal (tolerance 1 mm): their mean is in,
-    where the estimates' variances say a mean of 4 resolves the tolerance."""
+    where the estimates' variances say a mean of 4 resolves the tolerance and they scatter as
+    those variances say."""
     ctrl = make(converge_cycles=4, converge_on_mean=on_mean, gains=(0.0,) * 4)
     outs = [feed(ctrl, 0.03 * k, offset(0.0015 * (-1) ** k, 0.0003, -0.0002, 0.002),
                  variances=variances) for k in range(12)]
     assert [o.converged for o in outs] == [k >= 3 and converges for k in range(12)]
     assert all(o.velocity[0] == 0.0 for o in outs)      # (the law is unchanged: gain 0)
+
+
+def test_errors_through_the_goal_and_back_do_not_converge_on_their_mean():
+    """An arm that overshoots in Rz (errors -1.8, -0.1, +0.55, +0.6, +0.45 deg, their mean
+    -0.06 deg, within 0.2 deg) is moving, not noisy: no convergence until the errors settle."""
+    sigma = np.array([0.3e-3, 0.3e-3, 1e-3, math.radians(0.2)])
+    ctrl = make(converge_cycles=5, converge_on_mean=True, gains=(0.0,) * 4,
+                tolerances=(0.5e-3, 0.5e-3, 0.5e-3, math.radians(0.2)))
+    overshoot = [-1.8, -0.1, 0.55, 0.6, 0.45]
+    assert abs(np.mean(overshoot)) < 0.2
+    settled = [0.1, -0.05, 0.05, 0.0, 0.05]
+    outs = [feed(ctrl, 0.03 * k, offset(drz=math.radians(rz)), variances=sigma ** 2)
+            for k, rz in enumerate(overshoot + settled)]
+    assert not any(o.converged for o in outs[:7])   # while the window holds the overshoot
+    assert outs[-1].converged
+
+
+def test_noise_scatter_passes_the_stillness_test_and_motion_does_not():
+    rng = np.random.default_rng(4)
+    sigma = np.array([0.3e-3, 0.3e-3, 1e-3, math.radians(0.2)])
+    variances = np.tile(sigma ** 2, (5, 1))
+    still = [scatter_is_noise(e, mean_error(e), variances)
+             for e in (rng.normal(0.0, 1.0, (5, 4)) * sigma for _ in range(2000))]
+    assert 0.99 < np.mean(still) < 1.0      # 4 axes at 1e-3 each: ~0.4 % refused
+    ramp = np.outer(np.linspace(4.0, -4.0, 5), sigma)     # 8 sigmas of motion in 5 frames
+    assert not scatter_is_noise(ramp, mean_error(ramp), variances)
+    assert scatter_is_noise(ramp[:1], ramp[0], variances[:1])   # one error: nothing to test
 
 
 def test_the_mean_of_headings_is_circular():

@@ -9,9 +9,10 @@ error e = r_c - r* (Rz wrapped to (-pi, pi]) the velocity in the reference frame
 with gains in 1/s, so v is in m/s and rad/s.  Each axis is clamped on its own, which keeps the
 four loops decoupled as in the paper; then the linear part (vx, vy, vz) is scaled down as a
 whole, its direction kept, to a norm of at most ``max_linear_speed``: the speed, whichever way
-the camera goes, is what bounds the travel after a node dies.  It is sent in ``command_frame``: ``camera_optical_frame``
-(any reference frame: v is turned by the current heading, so it reduces e for any part yaw) or
-``base_link`` (only when the reference frame is ``base_link``: the paper's formulation).
+the camera goes, is what bounds the travel after a node dies.  It is sent in
+``command_frame``: ``camera_optical_frame`` (any reference frame: v is turned by the current
+heading, so it reduces e for any part yaw) or ``base_link`` (only when the reference frame is
+``base_link``: the paper's formulation).
 
 Delay-aware control: the estimate is of the pose when its image was taken.  The commands sent
 since then (each in force until the next) have moved the camera on; the law is applied to the
@@ -45,7 +46,10 @@ time once that clock has not advanced for ``input_timeout``:
 * ``converged``   -- every |e_i| stayed below ``tolerances[i]`` for ``converge_cycles``
   consecutive estimates, or (``converge_on_mean``) the mean of those errors did, where the
   estimates' own variances say their mean resolves the tolerance (sqrt(mean variance /
-  converge_cycles) < tolerance on every axis).  The P velocity is still commanded; the state
+  converge_cycles) < tolerance on every axis; zero variances, ROS's "unknown", do not) and
+  the errors scatter about their mean no more than those variances allow
+  (:func:`scatter_is_noise`): errors still running in, or through the goal and back as the
+  arm overshoots, are motion, not noise.  The P velocity is still commanded; the state
   is left only when some |e_i| of the latest error (of the mean) exceeds
   ``hysteresis * tolerances[i]``.  The mean averages the frame-to-frame noise of a precise
   estimate at the goal (under sensor noise the fine stage's z, sigma 1 mm, moves by 1-2 mm
@@ -59,6 +63,7 @@ import bisect
 import dataclasses
 import enum
 import math
+from statistics import NormalDist
 
 import numpy as np
 
@@ -82,6 +87,11 @@ MAX_REANCHOR = 10            # reanchor_after above this is as good as off
 # stage, sigma 1 mm in z: 5.7 mm beyond the allowance; a coarse estimate, sigma >= 5 mm in z:
 # 20 mm and more, its hand-over to the fine stage.)
 JUMP_SIGMAS = 4.0
+# The mean of the last errors counts for convergence only where they scatter about it no more
+# than their variances allow: per axis sum((e_i - mean)^2 / var_i) below the chi-square
+# quantile of this tail probability.  Errors that still run in (or through the goal and back)
+# are the arm moving, and their mean is not where it is.
+STILL_TAIL = 1e-3
 CONFIRMING = 'enabled, waiting for two current pose estimates that agree'
 
 
@@ -260,6 +270,21 @@ def mean_error(errors):
     mean = errors.mean(axis=0)
     mean[3] = math.atan2(np.sin(errors[:, 3]).mean(), np.cos(errors[:, 3]).mean())
     return mean
+
+
+def scatter_is_noise(errors, mean, variances, tail=STILL_TAIL):
+    """Whether errors (K, 4) scatter about their ``mean`` as their variances (K, 4) allow: on
+    every axis sum((e_i - mean)^2 / var_i) (Rz wrapped) is below the chi-square quantile with
+    K - 1 degrees of freedom for ``tail`` (the Wilson-Hilferty approximation)."""
+    dof = len(errors) - 1
+    if dof < 1:
+        return True
+    deviation = np.asarray(errors, float) - mean
+    deviation[:, 3] = [wrap_angle(d) for d in deviation[:, 3]]
+    score = np.sum(deviation ** 2 / np.asarray(variances, float), axis=0)
+    z = NormalDist().inv_cdf(1.0 - tail)
+    quantile = dof * (1.0 - 2.0 / (9.0 * dof) + z * math.sqrt(2.0 / (9.0 * dof))) ** 3
+    return bool(np.all(score < quantile))
 
 
 def format_error(error):
@@ -636,17 +661,22 @@ class ServoController:
         cfg = self.config
         tolerance = np.asarray(cfg.tolerances)
         variances = np.full(4, np.inf) if variances is None else np.asarray(variances, float)
+        variances = np.where(np.isfinite(variances) & (variances > 0.0), variances, np.inf)
         self._recent = (self._recent + [(np.asarray(error, float), variances)])[
             -cfg.converge_cycles:]
         on_mean = cfg.converge_on_mean and np.all(np.sqrt(
             np.mean([v for _, v in self._recent], axis=0) / cfg.converge_cycles) < tolerance)
-        magnitude = np.abs(mean_error([e for e, _ in self._recent]) if on_mean else error)
+        errors = np.array([e for e, _ in self._recent])
+        mean = mean_error(errors)
+        magnitude = np.abs(mean if on_mean else error)
         if self._converged:
             if np.any(magnitude > cfg.hysteresis * tolerance):
                 self._reset_convergence()
             return
         inside = np.all(magnitude < tolerance)
-        if on_mean:     # the mean of the last k (up to converge_cycles) errors
+        if on_mean:     # the mean of the last k (up to converge_cycles) errors, the arm still
+            inside = inside and scatter_is_noise(errors, mean,
+                                                 np.array([v for _, v in self._recent]))
             self._in_tolerance = len(self._recent) if inside else 0
         else:
             self._in_tolerance = self._in_tolerance + 1 if inside else 0

@@ -3,7 +3,8 @@
 A thin wrapper around :class:`cnn_ibvs_ros.simulation.sim.MH5Sim`.  One wall-clock timer at
 ``camera_rate`` takes the latest ``cmd_twist``, advances the physics by one camera period,
 publishes ``/clock`` (so every other node can run with ``use_sim_time``), the camera image and
-info, ``joint_states`` and the ground-truth camera pose.  The node itself runs on wall time; it owns the simulated clock.
+info, ``joint_states`` and the ground-truth camera pose.  The node itself runs on wall time; it
+owns the simulated clock.
 """
 import json
 import math

@@ -57,6 +57,7 @@ SCENARIOS = ('garbage', 'bad-commands', 'kill-estimator', 'kill-controller', 're
 GOAL = np.array([0.40, 0.0, 0.36, 0.0])               # base_link, inside the trained range
 FAR = np.array([0.03, -0.03, 0.06, math.radians(20)])  # start offset: saturated for a while
 TELEPORT_TOLERANCE = 2e-4
+KILL_SETTLE = 1.0       # s of sim time after a kill over which its travel is measured
 RANGE_MARGIN = 0.1
 # a line each node logs once it is up (its subscriptions and publishers exist)
 READY_LINES = {'pose_estimator': b'model loaded', 'servo_controller': b'servo_controller ready',
@@ -279,16 +280,21 @@ def scenario_bad_commands(driver, nodes):
 
 
 def _kill_mid_servo(driver, nodes, name):
+    """(reference pose, wall time of the kill, travel after it in mm, longest wall-time gap
+    between the simulator's frames after it in s)."""
     start = driver.prepare(FAR)
     driver.wait_moving(start)
     reference = driver.next_truth()            # kill right after a frame: nothing in flight
+    sim_kill = driver.truths[-1][1]
     t_kill = time.monotonic()
     nodes.kill(name)
-    driver.spin_for(1.5)
-    # On a loaded machine no frame may have come in that window: wait for one (or say so).
-    driver.spin_until(lambda: driver.truth_after(t_kill), 10.0,
-                      'a ground-truth frame after the kill')
-    return reference, t_kill, driver.travel_mm(reference, t_kill)
+    # Wait on sim time, not wall time: the simulator can stall after a participant dies (on a
+    # loaded machine, or its writers waiting on the dead reader), and the command in force
+    # then finishes its command_timeout after the stall.
+    driver.spin_until(lambda: driver.truths[-1][1] >= sim_kill + KILL_SETTLE, 30.0,
+                      f'the simulator {KILL_SETTLE:g} s of sim time past the kill')
+    walls = [t_kill] + [t for t, _, _ in driver.truths if t >= t_kill]
+    return reference, t_kill, driver.travel_mm(reference, t_kill), float(np.diff(walls).max())
 
 
 def restart_until_data(driver, nodes, name, timeout=60.0):
@@ -335,8 +341,8 @@ def _restart_and_recover(driver, nodes, name, recapture):
 
 def scenario_kill(name):
     def run(driver, nodes):
-        _, _, travel = _kill_mid_servo(driver, nodes, name)
-        result = {'travel_after_kill_mm': travel}
+        _, _, travel, gap = _kill_mid_servo(driver, nodes, name)
+        result = {'travel_after_kill_mm': travel, 'frame_gap_after_kill_s': round(gap, 3)}
         result.update(_restart_and_recover(driver, nodes, name,
                                            recapture=name == 'pose_estimator'))
         return result
