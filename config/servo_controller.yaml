@@ -15,8 +15,9 @@
     max_linear_speed: 0.17
     # Convergence: every |e| under these (0.5 mm, 0.5 mm, 0.5 mm, 0.2 deg) for converge_cycles
     # consecutive estimates, or (converge_on_mean) their mean, where the estimates' variances
-    # resolve the tolerances in a mean of converge_cycles; left again only when some |e| (of
-    # the mean) exceeds hysteresis * tolerance.
+    # resolve the tolerances in a mean of converge_cycles and the errors scatter as those
+    # variances allow (not while the arm still moves); left again only when some |e| (of the
+    # mean) exceeds hysteresis * tolerance.
     tolerances: [0.0005, 0.0005, 0.0005, 0.0034906585039886592]
     converge_cycles: 5
     converge_on_mean: true

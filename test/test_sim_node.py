@@ -180,3 +180,32 @@ def test_bad_parameters_are_refused(rig):
         result = sim.set_parameters([Parameter(name, value=value)])[0]
         assert not result.successful and '3 camera periods' in result.reason
     assert sim.set_parameters([Parameter('command_timeout', value=0.06)])[0].successful
+
+
+def test_a_scene_seed_draws_the_same_scene_every_time(rig, spin):
+    """With ``scene_seed`` set, ~/randomize_scene (and a resent request) draws that seed's scene
+    whatever was drawn before; -1 draws a new one each call; the noise restarts from the seed."""
+    sim, probe, _, _ = rig
+    client = probe.create_client(Trigger, '/mh5_sim/randomize_scene')
+    assert client.wait_for_service(timeout_sec=5.0)
+
+    def draw():
+        future = client.call_async(Trigger.Request())
+        assert spin(future.done)
+        assert future.result().success
+        return future.result().message
+
+    assert sim.set_parameters([Parameter('scene_seed', value=7)])[0].successful
+    seven = draw()
+    assert '"scene_seed": 7' in seven and draw() == seven
+    assert sim.set_parameters([Parameter('scene_seed', value=8)])[0].successful
+    assert draw() != seven
+    noise_of_8 = sim._noise_rng.integers(10 ** 9)
+    assert sim.set_parameters([Parameter('scene_seed', value=7)])[0].successful
+    assert draw() == seven
+    assert sim.set_parameters([Parameter('scene_seed', value=8)])[0].successful
+    assert sim._noise_rng.integers(10 ** 9) == noise_of_8
+    assert sim.set_parameters([Parameter('scene_seed', value=-1)])[0].successful
+    assert draw() != draw()
+    refused = sim.set_parameters([Parameter('scene_seed', value=-2)])[0]
+    assert not refused.successful and 'scene_seed' in refused.reason

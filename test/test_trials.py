@@ -25,6 +25,16 @@ def test_draws_are_deterministic_and_within_bounds():
     assert max(yaws) - min(yaws) > math.pi          # any yaw, not a narrow band
 
 
+def test_each_trial_carries_its_own_scene_seed():
+    """The simulator's scene (light, distractors, noise) of a trial depends on (seed, scenario,
+    index) alone, not on the trials or methods run before it."""
+    seeds = {(name, seed): [t.scene_seed for t in draw_scenario_trials(name, 20, seed, PART)]
+             for name in ('light_changed', 'combined') for seed in (20, 21)}
+    assert len({s for v in seeds.values() for s in v}) == 80          # all different
+    assert all(s >= 0 for v in seeds.values() for s in v)
+    assert draw_scenario_trials('combined', 5, 21, PART)[3].scene_seed == seeds['combined', 21][3]
+
+
 def test_each_scenario_changes_what_it_says():
     by_name = {name: draw_scenario_trials(name, 3, 0, PART)[0] for name in SCENARIOS}
     assert by_name['nominal'].part_after == list(PART) and not by_name['nominal'].randomize_lights

@@ -58,6 +58,8 @@ class ScenarioTrial:
     goal_rel: goal camera pose in the part frame (x, y, z above the part top, rz), m / rad.
     start_offset: start - goal in base axes (m, m, m, rad).
     part_after: (x, y, yaw) of the part while servoing.
+    scene_seed: the simulator's ``scene_seed`` for the trial: its new light, distractors and
+        sensor noise, the same for every method and every run of (seed, scenario, index).
     """
 
     scenario: str
@@ -69,6 +71,7 @@ class ScenarioTrial:
     distractors: tuple = (0, 0)
     noise_std: float = 0.0
     remove_part: bool = False
+    scene_seed: int = -1
 
 
 def draw_scenario_trials(scenario, count, seed, part_xy_yaw, ranges=None, part_move=0.030):
@@ -93,7 +96,8 @@ def draw_scenario_trials(scenario, count, seed, part_xy_yaw, ranges=None, part_m
             randomize_lights=scenario in ('light_changed', 'combined'),
             distractors=(3, 5) if scenario in ('distractors', 'combined') else (0, 0),
             noise_std=8.0 if scenario in ('noise', 'combined') else 0.0,
-            remove_part=scenario == 'no_part'))
+            remove_part=scenario == 'no_part',
+            scene_seed=int(rng.integers(2 ** 31))))   # drawn last: the draws above stay as they were
     return trials
 
 

@@ -84,7 +84,8 @@ def _parameter_table():
          'consecutive estimates with every |e| under tolerance to converge (>= 1)'),
         ('converge_on_mean', cfg.converge_on_mean,
          'converge on the mean of the last converge_cycles errors (Rz: circular mean), not on '
-         'each of them, where the estimates\' variances resolve the tolerances: their '
+         'each of them, where the estimates\' variances resolve the tolerances and the errors '
+         'scatter as those variances allow (not while the arm still moves): their '
          'frame-to-frame noise at the goal is averaged'),
         ('hysteresis', cfg.hysteresis,
          'converged is kept while every |e| (of the mean, with converge_on_mean) <= '

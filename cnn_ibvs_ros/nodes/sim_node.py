@@ -89,6 +89,9 @@ SCENE_PARAMETERS = {
     'randomize_lights': (True, '~/randomize_scene also draws lights, colours and the surface'),
     'camera_noise_std': (0.0, 'std of Gaussian noise added to every camera frame '
                               '(grey levels, 0..64; 0 = none)'),
+    'scene_seed': (-1, '>= 0: ~/randomize_scene draws the scene of this seed (the same on every '
+                       'call) and the camera noise restarts from it when it is set; -1: each '
+                       'call draws a new scene from the generator of `seed`'),
 }
 RUN_PARAMETERS = {
     'camera_rate': (30.0, 'camera frames and physics chunks per second of wall time (Hz)'),
@@ -144,6 +147,7 @@ class MH5SimNode(Node):
         self.create_service(Trigger, '~/randomize_scene', self._on_randomize_scene)
         self._scene_rng = np.random.default_rng([config.seed, 1])
         self._noise_rng = np.random.default_rng([config.seed, 2])
+        self.add_post_set_parameters_callback(self._reseed_noise)
         self._timer = self.create_timer(1.0 / self._param('camera_rate'), self._tick)
         self.get_logger().info(
             f'MH5 simulator up: {config.width}x{config.height} camera at '
@@ -272,6 +276,9 @@ class MH5SimNode(Node):
                     p.type_ == Parameter.Type.INTEGER_ARRAY and len(p.value) == 2
                     and 0 <= p.value[0] <= p.value[1] <= len(DISTRACTORS)):
                 problem = f'distractors must be [min, max] with 0 <= min <= max <= {len(DISTRACTORS)}'
+            elif p.name == 'scene_seed' and not (
+                    p.type_ == Parameter.Type.INTEGER and p.value >= -1):
+                problem = 'scene_seed must be an integer >= -1 (-1: no seed of its own)'
             elif p.name == 'camera_noise_std' and not (
                     p.type_ in (Parameter.Type.DOUBLE, Parameter.Type.INTEGER)
                     and 0.0 <= p.value <= 64.0):
@@ -280,15 +287,25 @@ class MH5SimNode(Node):
                 return SetParametersResult(successful=False, reason=problem)
         return SetParametersResult(successful=True)
 
+    def _reseed_noise(self, params):
+        """Setting ``scene_seed`` (>= 0) restarts the camera noise from it."""
+        for p in params:
+            if p.name == 'scene_seed' and p.value >= 0:
+                self._noise_rng = np.random.default_rng([p.value, 2])
+
     def _on_randomize_scene(self, request, response):
+        seed = self._param('scene_seed')
+        rng = self._scene_rng if seed < 0 else np.random.default_rng([seed, 1])
         low, high = self._param('distractors')
-        count = int(self._scene_rng.integers(low, high + 1))
+        count = int(rng.integers(low, high + 1))
         if self._param('randomize_lights'):
-            drawn = self.sim.randomize_appearance(self._scene_rng, self._param('scene_variant'))
+            drawn = self.sim.randomize_appearance(rng, self._param('scene_variant'))
         else:
             self.sim.reset_appearance()
             drawn = {}
-        drawn['distractors'] = self.sim.place_distractors(self._scene_rng, count)
+        drawn['distractors'] = self.sim.place_distractors(rng, count)
+        if seed >= 0:
+            drawn['scene_seed'] = seed
         self._publish_state()
         response.success = True
         response.message = 'scene randomised: ' + json.dumps(drawn)

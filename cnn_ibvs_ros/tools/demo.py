@@ -167,7 +167,7 @@ class DemoDriver(LoopClient):
         if self.tolerances is None:
             self.read_tolerances()
         self.set_enabled(False)
-        self.set_params('mh5_sim', camera_noise_std=0.0)
+        self.set_params('mh5_sim', camera_noise_std=0.0, scene_seed=trial.scene_seed)
         self.sim_service('reset')   # home, nominal scene and part
         self.spin_until(lambda: self.part is not None, 5.0, 'ground_truth/part_pose')
         part0 = self.part.copy()

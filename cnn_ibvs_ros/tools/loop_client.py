@@ -8,10 +8,11 @@ Calls are re-sent while no reply comes: with Fast DDS a server whose response wr
 yet matched the client's response reader (100 ms after the request) drops the reply, which
 on a loaded machine happens after start-up or a restart (ros2/rmw_fastrtps#842). The
 parameter services, ``capture_goal``, the simulator's and ``enable`` with ``false`` are safe
-to repeat (a repeated ``mh5_sim/randomize_scene`` draws again, and its reply says what is in
-effect). ``enable`` with ``true`` also clears a latched fault, so it is sent again only while
-the controller's ``/diagnostics`` say it is still disabled: a fault latched after the first
-request took effect must never be cleared by its copy.
+to repeat (a repeated ``mh5_sim/randomize_scene`` draws again, the same scene where
+``scene_seed`` is set, and its reply says what is in effect). ``enable`` with ``true`` also
+clears a latched fault, so it is sent again only while the controller's ``/diagnostics`` say
+it is still disabled: a fault latched after the first request took effect must never be
+cleared by its copy.
 """
 import time
 
