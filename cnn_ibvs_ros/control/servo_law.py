@@ -62,6 +62,7 @@ Every stop sends one zero command (``ServoOutput.command``) and then nothing.
 import bisect
 import dataclasses
 import enum
+import functools
 import math
 from statistics import NormalDist
 
@@ -272,19 +273,24 @@ def mean_error(errors):
     return mean
 
 
+@functools.lru_cache(maxsize=None)
+def _chi_square_quantile(dof, tail):
+    """Upper ``tail`` quantile of the chi-square distribution (Wilson-Hilferty approximation)."""
+    z = NormalDist().inv_cdf(1.0 - tail)
+    return dof * (1.0 - 2.0 / (9.0 * dof) + z * math.sqrt(2.0 / (9.0 * dof))) ** 3
+
+
 def scatter_is_noise(errors, mean, variances, tail=STILL_TAIL):
     """Whether errors (K, 4) scatter about their ``mean`` as their variances (K, 4) allow: on
     every axis sum((e_i - mean)^2 / var_i) (Rz wrapped) is below the chi-square quantile with
-    K - 1 degrees of freedom for ``tail`` (the Wilson-Hilferty approximation)."""
+    K - 1 degrees of freedom for ``tail``."""
     dof = len(errors) - 1
     if dof < 1:
         return True
     deviation = np.asarray(errors, float) - mean
     deviation[:, 3] = [wrap_angle(d) for d in deviation[:, 3]]
     score = np.sum(deviation ** 2 / np.asarray(variances, float), axis=0)
-    z = NormalDist().inv_cdf(1.0 - tail)
-    quantile = dof * (1.0 - 2.0 / (9.0 * dof) + z * math.sqrt(2.0 / (9.0 * dof))) ** 3
-    return bool(np.all(score < quantile))
+    return bool(np.all(score < _chi_square_quantile(dof, tail)))
 
 
 def format_error(error):
@@ -300,14 +306,18 @@ def format_pose(pose):
     return f'x {x:.4f} m, y {y:.4f} m, z {z:.4f} m, rz {math.degrees(rz):.2f} deg'
 
 
-def _joint_sigma(*variances):
-    """sqrt of the summed per-axis variances of estimates; infinite where one is unknown
-    (None, or a variance that is not finite and positive: ROS's zero covariance)."""
-    if any(v is None for v in variances):
+def _known_variances(variances):
+    """(4,) variances with every unknown one infinite: None, or a variance that is not finite
+    and positive (ROS's zero covariance)."""
+    if variances is None:
         return np.full(4, np.inf)
-    known = [np.asarray(v, float) for v in variances]
-    known = [np.where(np.isfinite(v) & (v > 0.0), v, np.inf) for v in known]
-    return np.sqrt(np.sum(known, axis=0))
+    variances = np.asarray(variances, float)
+    return np.where(np.isfinite(variances) & (variances > 0.0), variances, np.inf)
+
+
+def _joint_sigma(*variances):
+    """sqrt of the summed per-axis variances of estimates; infinite where one is unknown."""
+    return np.sqrt(np.sum([_known_variances(v) for v in variances], axis=0))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -660,14 +670,13 @@ class ServoController:
     def _track_convergence(self, error, variances):
         cfg = self.config
         tolerance = np.asarray(cfg.tolerances)
-        variances = np.full(4, np.inf) if variances is None else np.asarray(variances, float)
-        variances = np.where(np.isfinite(variances) & (variances > 0.0), variances, np.inf)
-        self._recent = (self._recent + [(np.asarray(error, float), variances)])[
-            -cfg.converge_cycles:]
-        on_mean = cfg.converge_on_mean and np.all(np.sqrt(
-            np.mean([v for _, v in self._recent], axis=0) / cfg.converge_cycles) < tolerance)
+        self._recent = (self._recent + [(np.asarray(error, float),
+                                         _known_variances(variances))])[-cfg.converge_cycles:]
         errors = np.array([e for e, _ in self._recent])
-        mean = mean_error(errors)
+        recent_variances = np.array([v for _, v in self._recent])
+        on_mean = cfg.converge_on_mean and np.all(np.sqrt(
+            recent_variances.mean(axis=0) / cfg.converge_cycles) < tolerance)
+        mean = mean_error(errors) if on_mean else None
         magnitude = np.abs(mean if on_mean else error)
         if self._converged:
             if np.any(magnitude > cfg.hysteresis * tolerance):
@@ -675,8 +684,7 @@ class ServoController:
             return
         inside = np.all(magnitude < tolerance)
         if on_mean:     # the mean of the last k (up to converge_cycles) errors, the arm still
-            inside = inside and scatter_is_noise(errors, mean,
-                                                 np.array([v for _, v in self._recent]))
+            inside = inside and scatter_is_noise(errors, mean, recent_variances)
             self._in_tolerance = len(self._recent) if inside else 0
         else:
             self._in_tolerance = self._in_tolerance + 1 if inside else 0
