@@ -1,6 +1,6 @@
 # Parameters of the pose_estimator node (ros2 run cnn_ibvs_ros pose_estimator --ros-args
-# --params-file config/pose_estimator.yaml).  model_path, device, torch_threads and
-# thread_priority are read once at start-up; goal_image_path can be changed at run time
+# --params-file config/pose_estimator.yaml).  model_path, device, torch_threads, opencv_threads
+# and thread_priority are read once at start-up; goal_image_path can be changed at run time
 # (ros2 param set).  The estimates' frame_id is the model's reference frame: 'part'
 # (part-relative models) or 'base_link'.
 /**/pose_estimator:  # any namespace
@@ -13,6 +13,10 @@
     torch_threads: 1        # CPU threads for torch on the worker (0 = torch's default: all cores).
                             # 1 is as fast for this small network and leaves the other cores to the
                             # camera driver / simulator; more threads add latency spikes on a busy CPU.
+    opencv_threads: 1       # OpenCV's thread pool, the whole node (1 = every call on its caller's
+                            # thread; 0 = OpenCV's default: one per core).  The pool's threads take the
+                            # SCHED_FIFO priority of the thread that starts them, so with more than one
+                            # the searches at normal priority ran partly at real-time priority
     thread_priority: 50     # SCHED_FIFO priority of the node's threads under ros2 run (0 = normal
                             # scheduling); without permission (docs/safety.md) a warning, normal scheduling
     goal_image_path: ''     # PNG/JPEG used as the goal image; '' = no goal until one is given

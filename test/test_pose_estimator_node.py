@@ -373,6 +373,27 @@ def test_bad_device_and_priority_are_refused(make_harness):
         make_harness(device='gpu')
     with pytest.raises(ValueError, match='thread_priority=-1: must be 0'):
         make_harness(thread_priority=-1)
+    with pytest.raises(ValueError, match='opencv_threads=-1: must be >= 0'):
+        make_harness(opencv_threads=-1)
+
+
+@pytest.fixture
+def opencv_threads_restored():
+    before = cv2.getNumThreads()
+    yield
+    cv2.setNumThreads(before)
+
+
+def test_opencv_runs_on_its_callers_threads_by_default(make_harness, opencv_threads_restored):
+    """OpenCV's pool threads take the SCHED_FIFO priority of the thread that starts them,
+    whichever thread calls later: the node keeps OpenCV on its callers' threads (the worker at
+    real-time priority, the searches at normal priority)."""
+    cv2.setNumThreads(2)
+    make_harness()
+    assert cv2.getNumThreads() == 1
+    cv2.setNumThreads(2)
+    make_harness(opencv_threads=0)          # 0: OpenCV's default, left as it is
+    assert cv2.getNumThreads() == 2
 
 
 def test_destroy_node_joins_the_worker(make_harness):

@@ -34,6 +34,7 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
+import cv2
 import rclpy.clock
 
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
@@ -100,9 +101,11 @@ class PoseEstimatorNode(Node):
         device = self.get_parameter('device').value
         if not DEVICE_PATTERN.fullmatch(device):
             raise ValueError(f"parameter device='{device}': must be one of {DEVICE_CHOICES}")
-        torch_threads = self.get_parameter('torch_threads').value
-        if torch_threads < 0:
-            raise ValueError(f'parameter torch_threads={torch_threads}: must be >= 0')
+        threads = {name: self.get_parameter(name).value
+                   for name in ('torch_threads', 'opencv_threads')}
+        for name, value in threads.items():
+            if value < 0:
+                raise ValueError(f'parameter {name}={value}: must be >= 0')
         priority = self.get_parameter('thread_priority').value
         problem = check_priority(priority)
         if problem:
@@ -142,7 +145,8 @@ class PoseEstimatorNode(Node):
         # The one thread that runs torch: it loads the model, then serves frames and goals.
         self._worker = ThreadPoolExecutor(
             max_workers=1, thread_name_prefix='pose_estimator_worker',
-            initializer=self._init_worker, initargs=(torch_threads,))
+            initializer=self._init_worker,
+            initargs=(threads['torch_threads'], threads['opencv_threads']))
         try:  # CheckpointError (file + problem) propagates: no model, no node.
             cnn = self._worker.submit(
                 load_estimator, self.get_parameter('model_path').value or None, device,
@@ -227,6 +231,11 @@ class PoseEstimatorNode(Node):
             'torch device for inference', string, True, 'one of: ' + DEVICE_CHOICES))
         self.declare_parameter('torch_threads', 1, desc(
             'CPU threads for torch on the worker; 0 = torch default', integer, True, '>= 0'))
+        self.declare_parameter('opencv_threads', 1, desc(
+            "threads of OpenCV's pool for the whole node (1 = each call on its caller's "
+            "thread); 0 = OpenCV's default (one per core). The pool's threads take the "
+            'real-time priority of the thread that starts them, whatever thread calls',
+            integer, True, '>= 0'))
         self.declare_parameter('thread_priority', DEFAULT_PRIORITY, desc(
             "SCHED_FIFO priority of the node's threads (inference, callbacks, DDS) under ros2 "
             'run (0 = normal scheduling); refused without permission, with a warning '
@@ -624,10 +633,12 @@ class PoseEstimatorNode(Node):
             return dict(self._counts)
 
     @staticmethod
-    def _init_worker(torch_threads):
+    def _init_worker(torch_threads, opencv_threads):
         if torch_threads:
             import torch
             torch.set_num_threads(torch_threads)
+        if opencv_threads:     # (process-wide: the searches' thread too)
+            cv2.setNumThreads(opencv_threads)
 
     def destroy_node(self):
         """Stop the worker (finishing the job it is on) before destroying the node."""
