@@ -1,9 +1,10 @@
-"""``cnn_ibvs bench-loop --camera-sizes``: the estimator alone at a camera's frame size."""
+"""``cnn_ibvs bench-loop``: its options; ``--camera-sizes``: the estimator alone at a camera's
+frame size."""
 import argparse
 
 import pytest
 
-from cnn_ibvs_ros.tools.bench_loop import _size, measure_camera_size
+from cnn_ibvs_ros.tools.bench_loop import _size, add_arguments, measure_camera_size
 
 
 def test_sizes_are_parsed_and_bad_ones_refused():
@@ -11,6 +12,16 @@ def test_sizes_are_parsed_and_bad_ones_refused():
     for bad in ('1280', '1280x', 'x720', '4x4', 'axb'):
         with pytest.raises(argparse.ArgumentTypeError):
             _size(bad)
+
+
+def test_opencv_threads_default_to_the_nodes_and_bad_ones_are_refused(capsys):
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert parser.parse_args([]).opencv_threads == 1
+    assert parser.parse_args(['--opencv-threads', '0']).opencv_threads == 0
+    with pytest.raises(SystemExit):
+        parser.parse_args(['--opencv-threads', '-1'])
+    assert 'opencv-threads' in capsys.readouterr().err
 
 
 def test_the_estimator_estimates_frames_of_another_size_and_reports_its_stages():

@@ -91,16 +91,18 @@ def latency_figures(arrivals):
 
 
 def measure(duration=60.0, model='', warmup=5.0, log=print, thread_priority=DEFAULT_PRIORITY,
-            method='cnn', crop_model=''):
+            method='cnn', crop_model='', opencv_threads=1):
     """Run the loop for ``duration`` s after ``warmup`` s; return the figures.
 
     ``thread_priority``: the estimator's and the controller's (0 = normal scheduling);
     ``method``: the estimator's (cnn or cnn_aligned: both part-relative with the shipped model);
-    ``crop_model``: its ``crop_model_path`` ('' = the shipped crop stage, 'none' = none).
+    ``crop_model``: its ``crop_model_path`` ('' = the shipped crop stage, 'none' = none);
+    ``opencv_threads``: its ``opencv_threads`` (0 = OpenCV's default pool).
     """
     params = {'pose_estimator': {'use_sim_time': True, 'model_path': model, 'method': method,
                                  'crop_model_path': crop_model,
-                                 'thread_priority': thread_priority},
+                                 'thread_priority': thread_priority,
+                                 'opencv_threads': opencv_threads},
               'servo_controller': dict(controller_parameters(model), use_sim_time=True,
                                        thread_priority=thread_priority)}
     with NodeGroup(params) as nodes:
@@ -125,12 +127,13 @@ def measure(duration=60.0, model='', warmup=5.0, log=print, thread_priority=DEFA
     figures['thread_priority'] = thread_priority
     figures['method'] = method
     figures['crop_model'] = crop_model
+    figures['opencv_threads'] = opencv_threads
     figures['stages_ms_p50_p99'] = probe.stages
     return figures
 
 
 def measure_camera_size(width, height, duration=20.0, model='', rate=30.0, warmup=3.0,
-                        thread_priority=DEFAULT_PRIORITY):
+                        thread_priority=DEFAULT_PRIORITY, opencv_threads=1):
     """The estimator alone fed ``width`` x ``height`` frames at ``rate`` Hz; its figures."""
     import cv2
     from cnn_ibvs_ros.nodes.image_conversion import rgb_to_image_msg
@@ -139,7 +142,8 @@ def measure_camera_size(width, height, duration=20.0, model='', rate=30.0, warmu
     sim = MH5Sim()
     frame = cv2.resize(sim.render(), (width, height), interpolation=cv2.INTER_LINEAR)
     sim.close()
-    params = {'pose_estimator': {'model_path': model, 'thread_priority': thread_priority}}
+    params = {'pose_estimator': {'model_path': model, 'thread_priority': thread_priority,
+                                 'opencv_threads': opencv_threads}}
     with NodeGroup(params, nodes=('pose_estimator',)) as nodes:
         rclpy.init()
         probe = LatencyProbe(check=nodes.check_alive)
@@ -192,6 +196,10 @@ def add_arguments(parser):
                         choices=range(MAX_PRIORITY + 1), metavar=f'0..{MAX_PRIORITY}',
                         help="the estimator's and the controller's thread_priority (SCHED_FIFO; "
                              f'0 = normal scheduling; default {DEFAULT_PRIORITY})')
+    parser.add_argument('--opencv-threads', type=int, default=1, choices=range(65),
+                        metavar='0..64',
+                        help="the estimator's opencv_threads (1 = OpenCV on its callers' "
+                             "threads, the default; 0 = OpenCV's own pool, one per core)")
     parser.add_argument('--camera-sizes', nargs='+', type=_size, metavar='WxH',
                         help='instead of the loop: the estimator alone at these frame sizes '
                              '(e.g. 640x480 1280x720 1920x1080), --duration s each')
@@ -203,7 +211,8 @@ def _run_camera_sizes(args):
         if not args.json:
             print(f'{width}x{height}: estimator alone, {args.duration:g} s ...', file=sys.stderr)
         f = measure_camera_size(width, height, args.duration, args.model,
-                                thread_priority=args.thread_priority)
+                                thread_priority=args.thread_priority,
+                                opencv_threads=args.opencv_threads)
         results.append(f)
         if not args.json:
             lat = f['frame_to_estimate']
@@ -222,13 +231,14 @@ def run(args):
         return _run_camera_sizes(args)
     figures = measure(args.duration, args.model, log=(lambda *a: None) if args.json else print,
                       thread_priority=args.thread_priority, method=args.method,
-                      crop_model=args.crop_model)
+                      crop_model=args.crop_model, opencv_threads=args.opencv_threads)
     if args.json:
         print(json.dumps(figures, indent=2))
         return 0
     print(f"over {figures['duration_s']:g} s at the camera rate (method {figures['method']}, "
           f"crop stage {figures['crop_model'] or 'shipped'}, "
-          f"thread_priority {figures['thread_priority']}): {figures['frames_published']} frames "
+          f"thread_priority {figures['thread_priority']}, opencv_threads "
+          f"{figures['opencv_threads']}): {figures['frames_published']} frames "
           f"published, {figures['frames_dropped']} without an estimate, "
           f"{figures['commands_missing']} without a command")
     for name in ('image_to_estimate', 'image_to_command'):
