@@ -23,8 +23,9 @@ estimates go out as before and diagnostics say why the height is unknown.
 
 Threading: subscription callbacks only store the newest message; one worker thread decodes,
 runs torch and publishes (the fine stage registers a tracked frame on a helper thread of its own
-meanwhile, without torch).  A frame arriving while the worker is busy replaces the pending one
-(counted as skipped).  Goal images are estimated on the same worker, with ``predict_one``.
+meanwhile, without torch).  OpenCV runs on its callers' threads (``opencv_threads`` 1): its own
+pool's threads would take the worker's real-time priority.  A frame arriving while the worker
+is busy replaces the pending one (counted as skipped).  Goal images are estimated on the same worker, with ``predict_one``.
 With the arm's height in use, the worker waits up to ``JOINTS_WAIT_S`` (10 ms) for the joint
 states of a frame's stamp where none has come yet.
 """
