@@ -9,6 +9,9 @@ import os
 
 MAX_PRIORITY = 98        # 99 is the kernel's own (watchdogs, migration threads)
 DEFAULT_PRIORITY = 50    # ros2_control's controller_manager default
+# OpenCV's pool threads take the policy of the thread that starts them and then run any
+# thread's parallel calls: one thread keeps every OpenCV call on its caller's thread.
+DEFAULT_OPENCV_THREADS = 1
 
 HOW_TO_GRANT = ('grant it with an rtprio limit (/etc/security/limits.conf: '
                 '"@realtime - rtprio 98", the user in group realtime) or CAP_SYS_NICE; '

@@ -25,9 +25,9 @@ Threading: subscription callbacks only store the newest message; one worker thre
 runs torch and publishes (the fine stage registers a tracked frame on a helper thread of its own
 meanwhile, without torch).  OpenCV runs on its callers' threads (``opencv_threads`` 1): its own
 pool's threads would take the worker's real-time priority.  A frame arriving while the worker
-is busy replaces the pending one (counted as skipped).  Goal images are estimated on the same worker, with ``predict_one``.
-With the arm's height in use, the worker waits up to ``JOINTS_WAIT_S`` (10 ms) for the joint
-states of a frame's stamp where none has come yet.
+is busy replaces the pending one (counted as skipped).  Goal images are estimated on the same
+worker, with ``predict_one``.  With the arm's height in use, the worker waits up to
+``JOINTS_WAIT_S`` (10 ms) for the joint states of a frame's stamp where none has come yet.
 """
 import math
 import re
@@ -58,7 +58,8 @@ from cnn_ibvs_ros.simulation.tf_frames import estimated_part_transform
 from cnn_ibvs_ros.simulation.urdf_kinematics import UrdfModel
 from cnn_ibvs_ros.core.frame_gaps import FrameGapDetector
 from cnn_ibvs_ros.core.height_history import HeightHistory
-from cnn_ibvs_ros.core.realtime import DEFAULT_PRIORITY, MAX_PRIORITY, check_priority
+from cnn_ibvs_ros.core.realtime import (DEFAULT_OPENCV_THREADS, DEFAULT_PRIORITY, MAX_PRIORITY,
+                                        check_priority)
 from cnn_ibvs_ros.core.timing import StageTimes
 from cnn_ibvs_ros.nodes.image_conversion import (ImageConversionError, WarningThrottle, image_msg_to_rgb,
                                            load_image_file)
@@ -232,7 +233,7 @@ class PoseEstimatorNode(Node):
             'torch device for inference', string, True, 'one of: ' + DEVICE_CHOICES))
         self.declare_parameter('torch_threads', 1, desc(
             'CPU threads for torch on the worker; 0 = torch default', integer, True, '>= 0'))
-        self.declare_parameter('opencv_threads', 1, desc(
+        self.declare_parameter('opencv_threads', DEFAULT_OPENCV_THREADS, desc(
             "threads of OpenCV's pool for the whole node (1 = each call on its caller's "
             "thread); 0 = OpenCV's default (one per core). The pool's threads take the "
             'real-time priority of the thread that starts them, whatever thread calls',

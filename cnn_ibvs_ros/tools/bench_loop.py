@@ -33,7 +33,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from cnn_ibvs_ros.tools.faults import controller_parameters
 from cnn_ibvs_ros.tools.loop_client import LoopClient
 from cnn_ibvs_ros.tools.processes import NodeGroup
-from cnn_ibvs_ros.core.realtime import DEFAULT_PRIORITY, MAX_PRIORITY
+from cnn_ibvs_ros.core.realtime import DEFAULT_OPENCV_THREADS, DEFAULT_PRIORITY, MAX_PRIORITY
 from cnn_ibvs_ros.core.timing import latency_stats
 
 
@@ -91,7 +91,7 @@ def latency_figures(arrivals):
 
 
 def measure(duration=60.0, model='', warmup=5.0, log=print, thread_priority=DEFAULT_PRIORITY,
-            method='cnn', crop_model='', opencv_threads=1):
+            method='cnn', crop_model='', opencv_threads=DEFAULT_OPENCV_THREADS):
     """Run the loop for ``duration`` s after ``warmup`` s; return the figures.
 
     ``thread_priority``: the estimator's and the controller's (0 = normal scheduling);
@@ -133,7 +133,8 @@ def measure(duration=60.0, model='', warmup=5.0, log=print, thread_priority=DEFA
 
 
 def measure_camera_size(width, height, duration=20.0, model='', rate=30.0, warmup=3.0,
-                        thread_priority=DEFAULT_PRIORITY, opencv_threads=1):
+                        thread_priority=DEFAULT_PRIORITY,
+                        opencv_threads=DEFAULT_OPENCV_THREADS):
     """The estimator alone fed ``width`` x ``height`` frames at ``rate`` Hz; its figures."""
     import cv2
     from cnn_ibvs_ros.nodes.image_conversion import rgb_to_image_msg
@@ -196,10 +197,11 @@ def add_arguments(parser):
                         choices=range(MAX_PRIORITY + 1), metavar=f'0..{MAX_PRIORITY}',
                         help="the estimator's and the controller's thread_priority (SCHED_FIFO; "
                              f'0 = normal scheduling; default {DEFAULT_PRIORITY})')
-    parser.add_argument('--opencv-threads', type=int, default=1, choices=range(65),
-                        metavar='0..64',
+    parser.add_argument('--opencv-threads', type=int, default=DEFAULT_OPENCV_THREADS,
+                        choices=range(65), metavar='0..64',
                         help="the estimator's opencv_threads (1 = OpenCV on its callers' "
-                             "threads, the default; 0 = OpenCV's own pool, one per core)")
+                             "threads; 0 = OpenCV's own pool, one per core; default "
+                             f'{DEFAULT_OPENCV_THREADS})')
     parser.add_argument('--camera-sizes', nargs='+', type=_size, metavar='WxH',
                         help='instead of the loop: the estimator alone at these frame sizes '
                              '(e.g. 640x480 1280x720 1920x1080), --duration s each')
