@@ -238,9 +238,42 @@ def test_the_training_variants_never_draw_the_evaluation_surface(sim):
     from cnn_ibvs_ros.simulation.sim import PLATFORM_MATERIALS
     train, wide, held_out = (set(PLATFORM_MATERIALS[v]) for v in ('train', 'train_wide', 'eval'))
     assert train < wide and len(wide - train) == 4 and not (wide & held_out)
+    assert set(PLATFORM_MATERIALS['train_hard']) == wide
     rng = np.random.default_rng(6)
     drawn = {sim.randomize_appearance(rng, 'train_wide')['platform_surface'] for _ in range(60)}
     assert drawn == wide
+    sim.reset_scene()
+
+
+def test_the_hard_variant_draws_the_tails_the_misses_came_from(sim):
+    """``train_hard`` is ``train_wide``'s draw, then each trait half the time: the key light
+    above the part, every intensity at the low end, the part's grey within 15 % of the
+    platform's; its distractors lie within 0.07 m of the part."""
+    from cnn_ibvs_ros.simulation.sim import DISTRACTOR_REACH, HARD_TRAITS
+    seen = {t: 0 for t in HARD_TRAITS}
+    px, py, _ = sim.part_pose()
+    for seed in range(40):
+        wide = sim.randomize_appearance(np.random.default_rng(seed), 'train_wide')
+        hard = sim.randomize_appearance(np.random.default_rng(seed), 'train_hard')
+        assert 'hard_traits' not in wide and wide['platform_surface'] == hard['platform_surface']
+        for trait in hard['hard_traits']:
+            seen[trait] += 1
+        lx, ly, lz = hard['key_light_pos']
+        above = abs(lx - px) <= 0.15 and abs(ly - py) <= 0.15 and hard['key_light_dir'][2] < -0.97
+        assert above or 'key_light_above' not in hard['hard_traits']
+        dimmer = np.mean(hard['ambient']) < 0.8 * 0.22 * 1.06 + 1e-6
+        assert dimmer or 'dim' not in hard['hard_traits']
+        if 'part_like_platform' in hard['hard_traits']:
+            platform = sim._surface_grey[sim.model.material(hard['platform_surface']).id]
+            ratio = np.mean(hard['part_rgb']) / (platform * np.mean(hard['platform_rgb']))
+            assert 0.8 < ratio < 1.2
+    assert all(10 <= n <= 30 for n in seen.values()), seen
+    assert sim.randomize_appearance(np.random.default_rng(3), 'train_hard') == \
+        sim.randomize_appearance(np.random.default_rng(3), 'train_hard')
+    placed = sim.place_distractors(np.random.default_rng(1), 5, reach=DISTRACTOR_REACH['train_hard'])
+    offsets = np.array([(x - px, y - py) for _, x, y, _ in placed])
+    assert len(placed) == 5 and np.all(np.abs(offsets) <= 0.07 + 1e-9)
+    assert np.all(np.hypot(*offsets.T) >= 0.045 - 1e-9)
     sim.reset_scene()
 
 

@@ -34,7 +34,7 @@ import yaml
 
 from cnn_ibvs_ros.learning import dataset as ds
 from cnn_ibvs_ros.core.pose import DOF_NAMES, wrap_angle
-from cnn_ibvs_ros.simulation.sim import SCENE_VARIANTS, MH5Sim, SimConfig, add_camera_noise
+from cnn_ibvs_ros.simulation.sim import DISTRACTOR_REACH, SCENE_VARIANTS, MH5Sim, SimConfig, add_camera_noise
 
 CONFIG_NAME = 'dataset.yaml'
 PARTIAL_LABELS = 'labels.partial.csv'
@@ -282,7 +282,8 @@ def render_sample(sim, spec, ranges, index):
                           rng.uniform(-1.0, 1.0) * math.radians(spec.part_yaw_deg))
         _place_camera(sim, lambda: _camera_near_part(spec, sim, rng), index)
         if spec.randomize and spec.max_distractors:
-            sim.place_distractors(rng, int(rng.integers(0, spec.max_distractors + 1)))
+            sim.place_distractors(rng, int(rng.integers(0, spec.max_distractors + 1)),
+                                  reach=DISTRACTOR_REACH[spec.variant])
         if rng.uniform() < spec.negatives:
             _negative(sim, rng)
     image = sim.render()

@@ -25,7 +25,8 @@ from cnn_ibvs_ros.nodes.image_conversion import rgb_to_image_msg
 from cnn_ibvs_ros.nodes.msg_conversions import (pose4_to_pose_stamped, pose_stamped_to_pose4,
                                           stamp_to_seconds, twist_stamped_to_twist4)
 from cnn_ibvs_ros.core.estimate import BASE_FRAME
-from cnn_ibvs_ros.simulation.sim import DISTRACTORS, SCENE_VARIANTS, MH5Sim, SimConfig, add_camera_noise
+from cnn_ibvs_ros.simulation.sim import (DISTRACTOR_REACH, DISTRACTORS, SCENE_VARIANTS, MH5Sim,
+                                         SimConfig, add_camera_noise)
 from cnn_ibvs_ros.nodes.sim_tf import SimTf
 
 CAMERA_FRAME = 'camera_optical_frame'
@@ -79,11 +80,12 @@ SIM_PARAMETERS = {
     'seed': (0, 'seed of ~/teleport_random'),
     'msaa_samples': (4, 'anti-aliasing of the camera, samples per pixel: 0 (off), 2, 4 or 8'),
 }
-# name -> (default, description); may be changed at run time.
-# name -> (default, description); the scene changes of ~/randomize_scene and the camera noise.
+# name -> (default, description), may be changed at run time: the scene changes of
+# ~/randomize_scene and the camera noise.
 SCENE_PARAMETERS = {
     'scene_variant': ('eval', "surfaces ~/randomize_scene draws from: 'eval' (none of them is in "
-                              "any training images), 'train' or 'train_wide'"),
+                              "any training images), 'train', 'train_wide' or 'train_hard' "
+                              "(train_wide's with the hard tails, docs/learning.md)"),
     'distractors': ([0, 5], 'least and most distractor objects ~/randomize_scene puts on the '
                             'platform [min, max], 0..5'),
     'randomize_lights': (True, '~/randomize_scene also draws lights, colours and the surface'),
@@ -303,7 +305,8 @@ class MH5SimNode(Node):
         else:
             self.sim.reset_appearance()
             drawn = {}
-        drawn['distractors'] = self.sim.place_distractors(rng, count)
+        reach = DISTRACTOR_REACH[self._param('scene_variant')]
+        drawn['distractors'] = self.sim.place_distractors(rng, count, reach=reach)
         if seed >= 0:
             drawn['scene_seed'] = seed
         self._publish_state()

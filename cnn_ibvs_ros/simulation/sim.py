@@ -98,11 +98,17 @@ HIDDEN_Z = -1.0   # z of an object taken out of the scene (under the floor)
 DISTRACTORS = tuple(f'distractor_{i}' for i in range(5))
 # Platform materials drawn by randomize_scene: training and evaluation never share one.
 _TRAIN_SURFACES = ('platform', 'platform_speckle', 'platform_checker', 'platform_gradient')
-PLATFORM_MATERIALS = {'train': _TRAIN_SURFACES,
-                      'train_wide': _TRAIN_SURFACES + ('platform_stripes', 'platform_blotches',
-                                                       'platform_dark', 'platform_bright'),
-                      'eval': ('platform_eval',)}
+_WIDE_SURFACES = _TRAIN_SURFACES + ('platform_stripes', 'platform_blotches', 'platform_dark',
+                                    'platform_bright')
+PLATFORM_MATERIALS = {'train': _TRAIN_SURFACES, 'train_wide': _WIDE_SURFACES,
+                      'train_hard': _WIDE_SURFACES, 'eval': ('platform_eval',)}
 SCENE_VARIANTS = tuple(PLATFORM_MATERIALS)
+# 'train_hard' draws train_wide's scenes, then each of the tails the loop's misses came from
+# half the time (HARD_TRAITS; randomize_appearance), and its distractors beside the part.
+HARD_VARIANT = 'train_hard'
+HARD_TRAITS = ('key_light_above', 'dim', 'part_like_platform')
+# place_distractors' reach (m from the part's centre per axis) by variant
+DISTRACTOR_REACH = {v: 0.07 if v == HARD_VARIANT else 0.12 for v in SCENE_VARIANTS}
 
 
 def part_relative_pose(camera_pose, part_xy_yaw, part_top_z):
@@ -163,6 +169,7 @@ class MH5Sim:
         self._ws_min = np.array(c.workspace_min, dtype=float)
         self._ws_max = np.array(c.workspace_max, dtype=float)
         self._appearance = self._read_appearance()
+        self._surface_grey = self._texture_greys()
         preload_before_gl()   # triton before the first GL context, or a later import crashes
         self._renderer = mujoco.Renderer(self.model, c.height, c.width) if render else None
         self.home_q = np.radians(c.home_joints_deg)
@@ -420,6 +427,17 @@ class MH5Sim:
                            m.mat_rgba.copy(), m.mat_texrepeat.copy(), m.geom_matid.copy(),
                            m.geom_rgba.copy(), m.vis.headlight.ambient.copy())
 
+    def _texture_greys(self):
+        """{material id: mean grey (0..1) of its RGB texture} for the platform surfaces."""
+        m, greys = self.model, {}
+        for name in set(_WIDE_SURFACES) | set(PLATFORM_MATERIALS['eval']):
+            mat = m.material(name).id
+            tex = int(m.mat_texid[mat, mujoco.mjtTextureRole.mjTEXROLE_RGB])
+            size = int(m.tex_width[tex] * m.tex_height[tex] * m.tex_nchannel[tex])
+            texels = m.tex_data[m.tex_adr[tex]:m.tex_adr[tex] + size].reshape(-1, m.tex_nchannel[tex])
+            greys[mat] = float(texels[:, :3].mean()) / 255.0
+        return greys
+
     def reset_appearance(self):
         """Undo :meth:`randomize_appearance`: the nominal lights, colours and surfaces."""
         m, a = self.model, self._appearance
@@ -444,7 +462,8 @@ class MH5Sim:
     def randomize_appearance(self, rng, variant='train'):
         """Domain randomisation of lights, ambient, part and platform colours and surface.
 
-        ``variant`` 'train' or 'eval' picks disjoint platform surfaces (PLATFORM_MATERIALS).
+        ``variant`` 'train' or 'eval' picks disjoint platform surfaces (PLATFORM_MATERIALS);
+        'train_hard' then draws each of HARD_TRAITS half the time (see :meth:`_harden`).
         Returns a plain dict of what was drawn.
         """
         if variant not in PLATFORM_MATERIALS:
@@ -467,17 +486,47 @@ class MH5Sim:
         metal = m.material('metal').id
         grey = rng.uniform(0.35, 0.85)
         m.mat_rgba[metal, :3] = np.clip(grey * rng.uniform(0.95, 1.05, 3), 0, 1)
-        return {'variant': variant, 'platform_surface': surface,
+        traits = self._harden(rng, surface_id) if variant == HARD_VARIANT else None
+        drawn = {'variant': variant, 'platform_surface': surface,
                 'key_light_pos': m.light_pos[key].round(3).tolist(),
                 'key_light_dir': m.light_dir[key].round(3).tolist(),
                 'key_light_diffuse': m.light_diffuse[key].round(3).tolist(),
                 'ambient': m.vis.headlight.ambient.round(3).tolist(),
                 'part_rgb': m.mat_rgba[metal, :3].round(3).tolist(),
                 'platform_rgb': m.mat_rgba[surface_id, :3].round(3).tolist()}
+        if traits is not None:
+            drawn['hard_traits'] = traits
+        return drawn
 
-    def place_distractors(self, rng, count, keep_out=0.045):
+    def _harden(self, rng, surface_id):
+        """The tails of the light and colour draws, each with probability 0.5: the key light
+        above the part (the camera's and arm's shadow falls on it), the low end of every
+        intensity, the part's grey within 15 % of the platform's.  Returns the traits drawn."""
+        m, a = self.model, self._appearance
+        key, fill, metal = m.light('key').id, m.light('fill').id, m.material('metal').id
+        chosen = [t for t, on in zip(HARD_TRAITS, rng.uniform(size=len(HARD_TRAITS)) < 0.5) if on]
+        if 'key_light_above' in chosen:
+            px, py, _ = self._part_xy_yaw
+            m.light_pos[key] = (px + rng.uniform(-0.15, 0.15), py + rng.uniform(-0.15, 0.15),
+                                rng.uniform(0.8, 1.3))
+            direction = np.append(rng.uniform(-0.15, 0.15, 2), -1.0)
+            m.light_dir[key] = direction / np.linalg.norm(direction)
+        if 'dim' in chosen:
+            tint = m.light_diffuse[key] / np.maximum(a.light_diffuse[key], 1e-9)
+            tint /= tint.mean()
+            m.light_diffuse[key] = a.light_diffuse[key] * rng.uniform(0.4, 0.7) * tint
+            m.light_diffuse[fill] = a.light_diffuse[fill] * rng.uniform(0.3, 0.8) * tint
+            m.vis.headlight.ambient[:] = a.headlight_ambient * rng.uniform(0.4, 0.8) * tint
+        if 'part_like_platform' in chosen:
+            platform = self._surface_grey[surface_id] * float(m.mat_rgba[surface_id, :3].mean())
+            m.mat_rgba[metal, :3] = np.clip(platform * rng.uniform(0.85, 1.15)
+                                            * rng.uniform(0.97, 1.03, 3), 0, 1)
+        return chosen
+
+    def place_distractors(self, rng, count, keep_out=0.045, reach=DISTRACTOR_REACH['train']):
         """Put ``count`` distractor objects at random on the platform, >= ``keep_out`` m from
-        the part's centre, random yaw and grey-brown colour; the others are parked.
+        the part's centre and <= ``reach`` m from it per axis, random yaw and grey-brown colour;
+        the others are parked.
 
         Returns [(name, x, y, yaw)] of those placed.
         """
@@ -490,11 +539,11 @@ class MH5Sim:
             if i not in chosen:
                 self.data.mocap_pos[mocap] = (0.0, 0.0, HIDDEN_Z)
                 continue
-            centre = part + rng.uniform(-0.12, 0.12, 2)
+            centre = part + rng.uniform(-reach, reach, 2)
             for _ in range(20):
                 if np.linalg.norm(centre - part) >= keep_out:
                     break
-                centre = part + rng.uniform(-0.12, 0.12, 2)
+                centre = part + rng.uniform(-reach, reach, 2)
             centre = np.clip(centre, lo + 0.01, hi - 0.01)
             yaw = rng.uniform(-math.pi, math.pi)
             self.data.mocap_pos[mocap] = (centre[0], centre[1], PLATFORM_TOP_Z)
@@ -509,7 +558,7 @@ class MH5Sim:
         """:meth:`randomize_appearance` plus 0..``max_distractors`` distractors; a dict of the draw."""
         drawn = self.randomize_appearance(rng, variant)
         drawn['distractors'] = self.place_distractors(
-            rng, int(rng.integers(0, max_distractors + 1)))
+            rng, int(rng.integers(0, max_distractors + 1)), reach=DISTRACTOR_REACH[variant])
         return drawn
 
     def close(self):
