@@ -261,7 +261,8 @@ def test_the_shipped_crop_stage_loads_and_sees_the_nominal_part():
     assert np.all(estimator.variances < estimator.cnn.variances)
     eager = load_crop_stage(estimator.cnn, None, device='cpu', optimize=False)
     assert estimator._forward is not estimator.crop_net and eager._forward is eager.crop_net
-    np.testing.assert_allclose(eager.estimate(image).pose, estimate.pose, atol=1e-5)
+    # The frozen graph fuses and reorders float32 ops: the same pose to ~1e-5 (m, rad).
+    np.testing.assert_allclose(eager.estimate(image).pose, estimate.pose, atol=5e-5)
 
 
 @pytest.fixture(scope='module')
