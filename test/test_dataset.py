@@ -239,6 +239,29 @@ def test_part_frame_label_matches_the_rendered_scene():
         sim.close()
 
 
+def test_the_hard_variant_puts_its_distractors_beside_the_part():
+    """collect's train_hard samples: distractors within DISTRACTOR_REACH (0.07 m per axis) of
+    the part wherever it was moved; train_wide's reach further."""
+    from cnn_ibvs_ros.simulation.sim import HIDDEN_Z, MH5Sim, SimConfig
+    sim = MH5Sim(SimConfig(**SMALL_SIM))
+    try:
+        farthest = {}
+        for variant in ('train_hard', 'train_wide'):
+            spec = CollectSpec(samples=8, seed=5, sim=SMALL_SIM, negatives=0.0, randomize=True,
+                               variant=variant)
+            ranges = dataset_collect.pose_ranges(spec, sim.block_xy_yaw, sim.block_top_z)
+            offsets = []
+            for index in range(8):
+                dataset_collect.render_sample(sim, spec, ranges, index)
+                part = np.array(sim.part_pose()[:2])
+                offsets += [np.abs(sim.data.mocap_pos[m][:2] - part).max()
+                            for m in sim._distractor_mocap if sim.data.mocap_pos[m][2] > HIDDEN_Z]
+            farthest[variant] = max(offsets)
+        assert farthest['train_hard'] <= 0.07 + 1e-9 < farthest['train_wide']
+    finally:
+        sim.close()
+
+
 def test_version_1_labels_without_the_valid_column_read_as_valid(small, tmp_path):
     import shutil
     old = tmp_path / 'v1'

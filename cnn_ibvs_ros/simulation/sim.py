@@ -434,8 +434,8 @@ class MH5Sim:
             mat = m.material(name).id
             tex = int(m.mat_texid[mat, mujoco.mjtTextureRole.mjTEXROLE_RGB])
             size = int(m.tex_width[tex] * m.tex_height[tex] * m.tex_nchannel[tex])
-            texels = m.tex_data[m.tex_adr[tex]:m.tex_adr[tex] + size].reshape(-1, m.tex_nchannel[tex])
-            greys[mat] = float(texels[:, :3].mean()) / 255.0
+            texels = m.tex_data[m.tex_adr[tex]:m.tex_adr[tex] + size]
+            greys[mat] = float(texels.reshape(-1, m.tex_nchannel[tex])[:, :3].mean()) / 255.0
         return greys
 
     def reset_appearance(self):
@@ -488,12 +488,12 @@ class MH5Sim:
         m.mat_rgba[metal, :3] = np.clip(grey * rng.uniform(0.95, 1.05, 3), 0, 1)
         traits = self._harden(rng, surface_id) if variant == HARD_VARIANT else None
         drawn = {'variant': variant, 'platform_surface': surface,
-                'key_light_pos': m.light_pos[key].round(3).tolist(),
-                'key_light_dir': m.light_dir[key].round(3).tolist(),
-                'key_light_diffuse': m.light_diffuse[key].round(3).tolist(),
-                'ambient': m.vis.headlight.ambient.round(3).tolist(),
-                'part_rgb': m.mat_rgba[metal, :3].round(3).tolist(),
-                'platform_rgb': m.mat_rgba[surface_id, :3].round(3).tolist()}
+                 'key_light_pos': m.light_pos[key].round(3).tolist(),
+                 'key_light_dir': m.light_dir[key].round(3).tolist(),
+                 'key_light_diffuse': m.light_diffuse[key].round(3).tolist(),
+                 'ambient': m.vis.headlight.ambient.round(3).tolist(),
+                 'part_rgb': m.mat_rgba[metal, :3].round(3).tolist(),
+                 'platform_rgb': m.mat_rgba[surface_id, :3].round(3).tolist()}
         if traits is not None:
             drawn['hard_traits'] = traits
         return drawn
