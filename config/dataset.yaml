@@ -13,7 +13,7 @@ part_offset_m: 0.03    # frame part: |part centre - sim.block_xy_yaw| <= this pe
 part_yaw_deg: 180.0    # frame part: |part yaw| <= this (degrees); 180 = any yaw
 negatives: 0.15        # frame part: fraction of negatives (part out / partly or fully out of view)
 randomize: true        # domain randomisation: lights, colours, surfaces, distractors, sensor effects
-variant: train         # randomisation set: train, train_wide (more surfaces) or eval (its own surface)
+variant: train         # train, train_wide (more surfaces), train_hard (wide + hard scenes) or eval (own surface)
 max_distractors: 5     # with randomize: 0..this distractor objects on the platform
 sensor_effects: true   # with randomize: exposure, gamma, blur and noise per image
 noise_std: 3.0         # sensor noise std scale (grey levels 0..255) with randomize
