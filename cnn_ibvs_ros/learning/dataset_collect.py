@@ -34,7 +34,8 @@ import yaml
 
 from cnn_ibvs_ros.learning import dataset as ds
 from cnn_ibvs_ros.core.pose import DOF_NAMES, wrap_angle
-from cnn_ibvs_ros.simulation.sim import DISTRACTOR_REACH, SCENE_VARIANTS, MH5Sim, SimConfig, add_camera_noise
+from cnn_ibvs_ros.simulation.sim import (DISTRACTOR_REACH, SCENE_VARIANTS, MH5Sim, SimConfig,
+                                         add_camera_noise)
 
 CONFIG_NAME = 'dataset.yaml'
 PARTIAL_LABELS = 'labels.partial.csv'

@@ -6,6 +6,7 @@ keeps the camera inside a workspace box, renders the camera and reports the grou
 4-DOF camera pose.  Rendering needs a GL context (``MUJOCO_GL=egl`` headless); the context
 belongs to the thread that created the sim, so call :meth:`MH5Sim.render` from that thread.
 """
+import functools
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -169,7 +170,6 @@ class MH5Sim:
         self._ws_min = np.array(c.workspace_min, dtype=float)
         self._ws_max = np.array(c.workspace_max, dtype=float)
         self._appearance = self._read_appearance()
-        self._surface_grey = self._texture_greys()
         preload_before_gl()   # triton before the first GL context, or a later import crashes
         self._renderer = mujoco.Renderer(self.model, c.height, c.width) if render else None
         self.home_q = np.radians(c.home_joints_deg)
@@ -427,8 +427,10 @@ class MH5Sim:
                            m.mat_rgba.copy(), m.mat_texrepeat.copy(), m.geom_matid.copy(),
                            m.geom_rgba.copy(), m.vis.headlight.ambient.copy())
 
-    def _texture_greys(self):
-        """{material id: mean grey (0..1) of its RGB texture} for the platform surfaces."""
+    @functools.cached_property
+    def _surface_grey(self):
+        """{material id: mean grey (0..1) of its RGB texture} for the platform surfaces (read
+        once, at the first train_hard draw that needs it)."""
         m, greys = self.model, {}
         for name in set(_WIDE_SURFACES) | set(PLATFORM_MATERIALS['eval']):
             mat = m.material(name).id
@@ -512,6 +514,7 @@ class MH5Sim:
             direction = np.append(rng.uniform(-0.15, 0.15, 2), -1.0)
             m.light_dir[key] = direction / np.linalg.norm(direction)
         if 'dim' in chosen:
+            # the colour cast already drawn, as it was when data/hard10k was rendered
             tint = m.light_diffuse[key] / np.maximum(a.light_diffuse[key], 1e-9)
             tint /= tint.mean()
             m.light_diffuse[key] = a.light_diffuse[key] * rng.uniform(0.4, 0.7) * tint
