@@ -39,6 +39,11 @@
     # (0 = never: use 0 with an estimator that cannot mark garbage invalid, e.g. base-frame models);
     # never where the jump is beyond 4 sigmas of both estimates' variances (docs/safety.md).
     reanchor_after: 3
+    # The robot's command watchdog: a command moves the arm until the next or for this long
+    # (mh5_sim's command_timeout; MoveIt Servo's incoming_command_timeout: set it to the robot's).
+    # The delay predictor and the trust gate count the commanded motion up to there (0: the robot
+    # holds a command until the next).
+    command_timeout: 0.05
     watchdog_rate: 20.0        # Hz of wall time (>= 2 / input_timeout)
     hardware_id: mh5           # hardware_id of the diagnostics status
     # false: the arm moves only after `ros2 service call /servo_controller/enable std_srvs/srv/SetBool "{data: true}"`.

@@ -298,6 +298,34 @@ def test_a_jump_between_two_sure_estimates_is_never_the_new_reference():
         assert out.state is ServoState.SERVOING and out.velocity.any()
 
 
+def test_the_commanded_motion_ends_at_the_robots_command_watchdog():
+    """An estimate that comes 0.2 s late (the estimator searched): the robot halted 50 ms
+    after the last command (its command_timeout).  Modelled, the next estimate of the halted
+    arm is where the commands put it: trusted.  A command held until the next (0) predicts
+    four times the motion: 15 mm beyond the allowance between two sure estimates, a
+    contradiction that holds the arm still for good."""
+    sure = np.array([0.3e-3, 0.3e-3, 1e-3, 0.003]) ** 2
+    for watchdog, trusted in ((0.05, True), (0.0, False)):
+        ctrl = make(jump_tolerance=(0.005, 0.005, 0.005, 0.05), gains=(10.0, 10.0, 10.0, 10.0),
+                    command_timeout=watchdog)
+        out = feed(ctrl, 0.0, offset(dz=0.02), variances=sure)
+        assert out.velocity[2] == pytest.approx(-0.17)   # halted after 50 ms: 8.5 mm moved
+        outs = [feed(ctrl, 0.2 + 0.03 * k, offset(dz=0.0115), variances=sure) for k in range(5)]
+        if trusted:
+            assert outs[0].state is ServoState.SERVOING and outs[0].velocity[2] < 0.0
+            continue
+        assert {o.state for o in outs} == {ServoState.UNTRUSTED}
+        assert 'one of them is wrong' in outs[-1].reason
+    # Within the allowance (5 mm + a period at 0.17 m/s: 10.7 mm) of the halted arm, and not
+    # beyond it either way.
+    for dz, trusted in ((0.0115 - 0.010, True), (0.0115 + 0.010, True), (0.0115 - 0.011, False),
+                        (0.0115 + 0.011, False)):
+        ctrl = make(jump_tolerance=(0.005, 0.005, 0.005, 0.05), gains=(10.0, 10.0, 10.0, 10.0))
+        feed(ctrl, 0.0, offset(dz=0.02), variances=sure)
+        out = feed(ctrl, 0.2, offset(dz=dz), variances=sure)
+        assert (out.state is ServoState.SERVOING) == trusted, (dz, out.reason)
+
+
 def test_motion_the_commands_explain_is_trusted():
     ctrl = make(jump_tolerance=(0.002, 0.002, 0.002, 0.05), gains=(10.0, 10.0, 10.0, 10.0))
     pose, t = offset(0.05), 0.0
@@ -467,6 +495,11 @@ def test_config_changes_apply_on_the_next_update():
     ('jump_tolerance', (0.1, 0.005, 0.005, 0.05), 'jump_tolerance'),
     ('trusted_max', (0.06, 0.06, 0.10, math.pi), 'trusted_min must be below'),
     ('command_frame', 'tool0', 'command_frame must be one of'),
+    ('command_timeout', -0.05, 'command_timeout must be 0'),
+    ('command_timeout', 0.001, r'0.1 / estimate_rate'),
+    ('command_timeout', 2.0, 'command_timeout'),
+    ('command_timeout', math.nan, 'command_timeout'),
+    ('command_timeout', True, 'command_timeout'),
 ])
 def test_bad_config_is_rejected_with_the_field_named(field, value, message):
     with pytest.raises(ValueError, match=message):

@@ -15,7 +15,8 @@ heading, so it reduces e for any part yaw) or ``base_link`` (only when the refer
 ``base_link``: the paper's formulation).
 
 Delay-aware control: the estimate is of the pose when its image was taken.  The commands sent
-since then (each in force until the next) have moved the camera on; the law is applied to the
+since then (each in force until the next, or until the robot's command watchdog halts it:
+``command_timeout``) have moved the camera on; the law is applied to the
 pose predicted forward with them, r_c + integral(v dt) from the image stamp to now (a Smith
 predictor for the integrator plant), so a frame or two of latency does not make it overshoot.
 
@@ -166,6 +167,14 @@ class ServoConfig:
         cannot mark garbage invalid: such frames can agree with each other.
     delay_compensation: predict the pose forward from the image stamp with the commands sent
         since (see the module docstring).
+    command_timeout: the robot's command watchdog (s): a command moves the arm until the next
+        one or for this long, whichever ends first (mh5_sim's ``command_timeout``, MoveIt
+        Servo's ``incoming_command_timeout``: set it to the robot's).  The delay predictor's
+        and the trust gate's commanded motion ends there: where the commands paused (an
+        estimate came late) the robot halted, and the estimates after the pause are not
+        taken for a jump of motion it never made (before, such a jump between two sure
+        estimates held the arm for good).  0: the robot holds a command until the next (0 or
+        0.1 / estimate_rate .. MAX_INPUT_TIMEOUT).
 
     Default speed limits: after a node dies the command in flight still arrives and acts for
     the simulator's command_timeout (50 ms); at 0.17 m/s in any direction (the norm limit)
@@ -196,6 +205,7 @@ class ServoConfig:
     command_frame: str = CAMERA_FRAME
     delay_compensation: bool = True
     reanchor_after: int = 3
+    command_timeout: float = 0.05
 
     def __post_init__(self):
         """Normalise the vectors to float tuples; ValueError naming the field on a bad value."""
@@ -236,6 +246,13 @@ class ServoConfig:
             raise ValueError(f'reanchor_after must be 0 (off) or an integer 2..{MAX_REANCHOR}, '
                              f'got {again!r}')
         object.__setattr__(self, 'reanchor_after', int(again))
+        watchdog = self.command_timeout
+        if isinstance(watchdog, bool) or not isinstance(watchdog, (int, float)) or not (
+                watchdog == 0.0 or 0.1 / self.estimate_rate <= watchdog <= MAX_INPUT_TIMEOUT):
+            raise ValueError(f'command_timeout must be 0 (the robot holds a command until the '
+                             f'next) or 0.1 / estimate_rate = {0.1 / self.estimate_rate:g} .. '
+                             f'{MAX_INPUT_TIMEOUT:g} s, got {watchdog!r}')
+        object.__setattr__(self, 'command_timeout', float(watchdog))
         if self.command_frame not in COMMAND_FRAMES:
             raise ValueError(f"command_frame must be one of {', '.join(COMMAND_FRAMES)}, "
                              f'got {self.command_frame!r}')
@@ -611,15 +628,18 @@ class ServoController:
         return CONFIRMING
 
     def _motion(self, t0, t1):
-        """(integral of the commanded velocity over [t0, t1], peak |v| in force), per axis."""
+        """(integral of the commanded velocity over [t0, t1], peak |v| in force), per axis;
+        each command in force until the next or until the robot's watchdog halts it."""
         moved, peak = np.zeros(4), np.zeros(4)
         if t1 <= t0 or not self._commands:
             return moved, peak
         times = [t for t, _ in self._commands]
         start = max(bisect.bisect_right(times, t0) - 1, 0)
+        watchdog = self.config.command_timeout or math.inf
         for i in range(start, len(self._commands)):
             t, v = self._commands[i]
-            end = self._commands[i + 1][0] if i + 1 < len(self._commands) else t1
+            end = min(self._commands[i + 1][0] if i + 1 < len(self._commands) else t1,
+                      t + watchdog)
             lo, hi = max(t, t0), min(end, t1)
             if hi > lo:
                 moved += v * (hi - lo)

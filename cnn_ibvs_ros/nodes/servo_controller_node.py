@@ -49,7 +49,7 @@ LATEST_ESTIMATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFF
 CONFIG_FIELDS = ('gains', 'max_speed', 'max_linear_speed', 'tolerances', 'converge_cycles',
                  'converge_on_mean', 'hysteresis', 'input_timeout', 'estimate_rate',
                  'jump_tolerance', 'trusted_min', 'trusted_max', 'reference_frame', 'command_frame',
-                 'delay_compensation', 'reanchor_after')
+                 'delay_compensation', 'reanchor_after', 'command_timeout')
 DIAGNOSTIC_LEVELS = {
     ServoState.DISABLED: DiagnosticStatus.OK,
     ServoState.IDLE: DiagnosticStatus.OK,
@@ -112,6 +112,11 @@ def _parameter_table():
          'after a refused jump, this many agreeing estimates of the still arm become the new '
          'reference, unless the jump is beyond 4 sigmas of both estimates\' variances; 0 = '
          'never (for estimators that cannot mark garbage invalid); 0 or 2..10'),
+        ('command_timeout', cfg.command_timeout, 'the robot\'s command watchdog (s): a command '
+         'moves the arm until the next or for this long (mh5_sim\'s command_timeout, MoveIt '
+         'Servo\'s incoming_command_timeout: set it to the robot\'s); the delay predictor and '
+         'the trust gate count the commanded motion up to there.  0 = the robot holds a '
+         'command until the next; else 0.1 / estimate_rate .. 1 s'),
         ('watchdog_rate', 20.0, 'rate (Hz of wall time, 2 / input_timeout .. 1000) of the '
          'input watchdog'),
         ('hardware_id', 'mh5', 'hardware_id of the diagnostics status (the arm it drives)'),
