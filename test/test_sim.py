@@ -1,6 +1,8 @@
 """Simulator core: kinematics against the facts file, Cartesian control, limits, rendering."""
 import math
 
+import cv2
+import mujoco
 import numpy as np
 import pytest
 
@@ -148,6 +150,28 @@ def test_appearance_randomisation_changes_the_image_and_resets(sim):
     np.testing.assert_array_equal(sim.render(), plain)
 
 
+def _fine_detail(image):
+    """Mean |grey - its Gaussian blur (sigma 2 px)|: texture, edges and stripes, grey levels."""
+    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    return float(np.abs(grey - cv2.GaussianBlur(grey, (0, 0), 2.0)).mean())
+
+
+def test_the_key_lights_shadow_has_no_acne(sim):
+    # An eval light draw (the light_changed suite's, seed 30) that striped the platform and
+    # the part with shadow acne while the near plane (which MuJoCo's shadow frustum shares)
+    # was 0.005 x extent: the shadow then added 14 grey levels of fine detail; now < 1.
+    key = sim.model.light('key').id
+    sim.randomize_appearance(np.random.default_rng([1288817353, 1]), 'eval')
+    try:
+        shadowed = _fine_detail(sim.render())
+        sim.model.light_castshadow[key] = 0
+        unshadowed = _fine_detail(sim.render())
+    finally:
+        sim.model.light_castshadow[key] = 1
+        sim.reset_appearance()
+    assert shadowed - unshadowed < 2.0
+
+
 def test_ik_refuses_unreachable_poses(sim):
     kin = CameraKinematics(sim.model)
     with pytest.raises(ValueError, match='not reachable'):
@@ -230,6 +254,19 @@ def test_scene_randomisation_is_seeded_and_reports_what_it_drew(sim):
     with pytest.raises(ValueError, match='variant'):
         sim.randomize_scene(np.random.default_rng(4), 'test')
     sim.reset_scene()
+
+
+def test_a_light_draw_is_in_the_very_next_frame(sim):
+    # The lights' world poses follow the draw at once, not only after the next physics step.
+    sim.reset_scene()
+    sim.randomize_appearance(np.random.default_rng(4), 'eval')
+    drawn = sim.render().copy()
+    mujoco.mj_forward(sim.model, sim.data)
+    np.testing.assert_array_equal(sim.render(), drawn)
+    sim.reset_appearance()
+    plain = sim.render().copy()
+    mujoco.mj_forward(sim.model, sim.data)
+    np.testing.assert_array_equal(sim.render(), plain)
 
 
 def test_the_training_variants_never_draw_the_evaluation_surface(sim):

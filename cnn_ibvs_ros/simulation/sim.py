@@ -451,6 +451,7 @@ class MH5Sim:
         m.geom_matid[:] = a.geom_matid
         m.geom_rgba[:] = a.geom_rgba
         m.vis.headlight.ambient[:] = a.headlight_ambient
+        mujoco.mj_forward(m, self.data)     # (the lights' world poses: the next frame's)
 
     def reset_scene(self):
         """The nominal scene: appearance, no distractors, the part back at ``block_xy_yaw``."""
@@ -498,6 +499,7 @@ class MH5Sim:
                  'platform_rgb': m.mat_rgba[surface_id, :3].round(3).tolist()}
         if traits is not None:
             drawn['hard_traits'] = traits
+        mujoco.mj_forward(m, self.data)
         return drawn
 
     def _harden(self, rng, surface_id):

@@ -29,7 +29,13 @@
     <quality shadowsize="1024"/>
     <global offwidth="480" offheight="360" fovy="45"/>
     <headlight ambient="0.22 0.22 0.22" diffuse="0.15 0.15 0.15" specular="0 0 0"/>
-    <map znear="0.005" zfar="10"/>
+    <!-- znear (x extent 1.875 m: the near plane 0.94 mm) also sets the spot light's shadow
+         frustum (mjr_render uses the camera's near and far for it).  At 0.005 the depth bias
+         of the shadow pass fell short and about 8 % of the light draws striped the platform
+         and the part with shadow acne (concentric rings, a few grey levels deep, edges that
+         no camera sees; docs/benchmarks.md, twenty-fifth round).  0.0005: none in 100 eval
+         draws, the real shadows as they were, no cost. -->
+    <map znear="0.0005" zfar="10"/>
   </visual>
 
   <default>
