@@ -435,11 +435,15 @@ def test_a_cnn_centimetres_off_in_z_is_found_by_the_wide_search(renders):
     light: the CNN 80 mm off in z, beyond max_correction): the wide search around the CNN's
     motion, on its own thread while frames go on refused, finds the part; the next frame is
     registered from there, and the crop stage's check at the pose found decides.  A plain
-    CNN (no such check) leaves its own pose, refused by the outline check."""
+    CNN (no such check) leaves its own pose, refused by the outline check.  (max_correction
+    30 mm in z here: with the default 60 mm, OpenCV 4.6's gradients let the registration
+    bound to this CNN lock 39 mm off in z with 71 % of the outline on an edge, which counts
+    where no arm height is given; docs/learning.md, "The arm's height".)"""
     (goal_img, cur_img), (goal_true, cur_true) = renders
     wild = cur_true + [0.006, -0.004, 0.08, math.radians(4.0)]
     coarse = StubCropStage()
-    estimator = PartAlignedEstimator(coarse)
+    bound = (0.02, 0.02, 0.03, math.radians(15.0))
+    estimator = PartAlignedEstimator(coarse, max_correction=bound)
     coarse.poses = [(goal_true, True), (wild, True), (wild, True)]
     coarse.near_valid = [True]
     goal = estimator.estimate_goal(goal_img)
@@ -452,7 +456,7 @@ def test_a_cnn_centimetres_off_in_z_is_found_by_the_wide_search(renders):
     error = _motion_error(estimate, goal, cur_true, goal_true)
     assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
     cnn = StubCNN()
-    estimator = PartAlignedEstimator(cnn)
+    estimator = PartAlignedEstimator(cnn, max_correction=bound)
     cnn.poses = [(goal_true, True), (wild, True)]
     estimator.estimate_goal(goal_img)
     estimate = estimator.estimate(cur_img)
