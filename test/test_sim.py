@@ -159,7 +159,7 @@ def _fine_detail(image):
 def test_the_key_lights_shadow_has_no_acne(sim):
     # An eval light draw (the light_changed suite's, seed 30) that striped the platform and
     # the part with shadow acne while the near plane (which MuJoCo's shadow frustum shares)
-    # was 0.005 x extent: the shadow then added 14 grey levels of fine detail; now < 1.
+    # was 0.005 x extent: the shadow then added 4.7 grey levels of fine detail; now < 1.
     key = sim.model.light('key').id
     sim.randomize_appearance(np.random.default_rng([1288817353, 1]), 'eval')
     try:
