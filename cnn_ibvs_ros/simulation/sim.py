@@ -442,6 +442,11 @@ class MH5Sim:
 
     def reset_appearance(self):
         """Undo :meth:`randomize_appearance`: the nominal lights, colours and surfaces."""
+        self._restore_appearance()
+        mujoco.mj_forward(self.model, self.data)    # (the lights' world poses: the next frame's)
+
+    def _restore_appearance(self):
+        """The nominal appearance in the model, the data not updated (the caller's forward)."""
         m, a = self.model, self._appearance
         m.light_pos[:] = a.light_pos
         m.light_dir[:] = a.light_dir
@@ -451,11 +456,10 @@ class MH5Sim:
         m.geom_matid[:] = a.geom_matid
         m.geom_rgba[:] = a.geom_rgba
         m.vis.headlight.ambient[:] = a.headlight_ambient
-        mujoco.mj_forward(m, self.data)     # (the lights' world poses: the next frame's)
 
     def reset_scene(self):
         """The nominal scene: appearance, no distractors, the part back at ``block_xy_yaw``."""
-        self.reset_appearance()
+        self._restore_appearance()
         self._part_xy_yaw = tuple(float(v) for v in self.config.block_xy_yaw)
         self._part_present = True
         for mocap in self._distractor_mocap:
@@ -471,7 +475,7 @@ class MH5Sim:
         """
         if variant not in PLATFORM_MATERIALS:
             raise ValueError(f'unknown scene variant {variant!r}; one of {SCENE_VARIANTS}')
-        self.reset_appearance()
+        self._restore_appearance()
         m, a = self.model, self._appearance
         key, fill = m.light('key').id, m.light('fill').id
         m.light_pos[key] = a.light_pos[key] + rng.uniform([-0.3, -0.5, -0.3], [0.3, 0.5, 0.4])
