@@ -29,6 +29,9 @@
                             # (joint_states + robot_description), and the images must agree with it
                             # within this (m); the part rests on the platform it was taught on;
                             # 0 = not used (z from the images alone)
+    min_goal_contrast: 10.0 # method cnn_aligned: warn (log, ~/capture_goal's reply, diagnostics) when the
+                            # part's outline stands out from its surroundings in the goal image by less
+                            # than this (grey levels); 0 = no warning (docs/integration.md)
     camera_link: camera_optical_frame  # the camera's link in robot_description
     method: cnn_aligned     # cnn (the network alone; the node's default, any model) | cnn_aligned
                             # (the network refined by edge registration; part-relative models,

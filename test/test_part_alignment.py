@@ -9,8 +9,9 @@ from cnn_ibvs_ros.core.pose import wrap_angle
 from cnn_ibvs_ros.learning.classical import default_intrinsics
 from cnn_ibvs_ros.learning import part_alignment
 from cnn_ibvs_ros.learning.geometric_augment import project_part_corners
-from cnn_ibvs_ros.learning.part_alignment import (ALIGNED_SIGMA, PartAlignedEstimator, compose_motion,
-                                                  motion_from_warp, part_turned, relative_motion,
+from cnn_ibvs_ros.learning.part_alignment import (ALIGNED_SIGMA, LOW_CONTRAST, PartAlignedEstimator,
+                                                  compose_motion, motion_from_warp,
+                                                  outline_contrast, part_turned, relative_motion,
                                                   warp_from_motion)
 
 GOAL = np.array([0.004, -0.006, 0.30, 0.3])      # camera in the part frame (m, rad)
@@ -138,6 +139,8 @@ def test_the_goal_is_refined_by_the_part_outline(renders):
     cnn.poses = [(goal_true + [-0.002, 0.003, -0.015, math.radians(-2.5)], True)]
     goal = estimator.estimate_goal(goal_img)
     assert goal.valid and estimator.last_stats['goal_outline']
+    assert estimator.goal_contrast == outline_contrast(goal_img, goal.pose, default_intrinsics())
+    assert estimator.goal_contrast > LOW_CONTRAST         # (the nominal light: ~41)
     error = goal.pose - goal_true       # (z: ~0.02 mm, the CNN's 15 mm; ~2 mm with the
     assert np.all(np.abs(error[:3]) < 0.5e-3), error    # outline at one height for all sides)
     assert abs(math.degrees(error[3])) < 0.3, error
@@ -146,7 +149,25 @@ def test_the_goal_is_refined_by_the_part_outline(renders):
     goal = estimator.estimate_goal(goal_img)
     assert goal.valid and estimator._goal is None              # the CNN's goal, no alignment
     assert not estimator.last_stats['goal_outline']            # (what evaluate counts)
+    assert estimator.goal_contrast is None                     # (nothing measured it)
     np.testing.assert_allclose(goal.pose, goal_true + [0.0, 0.0, 0.0, math.radians(90.0)])
+
+
+def test_outline_contrast_is_the_parts_step_across_its_outline(renders):
+    """Grey levels between the two sides of the outline: a tenth of every step gives a tenth
+    of it, a flat image none; another image size is the same camera resized."""
+    (goal_img, _), (goal_true, _) = renders
+    k = default_intrinsics()
+    full = outline_contrast(goal_img, goal_true, k)
+    assert full > 2 * LOW_CONTRAST                             # (41 in the nominal light)
+    mean = goal_img.mean(axis=(0, 1))
+    dim = np.clip(mean + 0.1 * (goal_img - mean), 0, 255).round().astype(np.uint8)
+    assert outline_contrast(dim, goal_true, k) == pytest.approx(0.1 * full, abs=1.0)
+    assert outline_contrast(np.full_like(goal_img, 128), goal_true, k) == 0.0
+    import cv2
+    half = cv2.resize(goal_img, (goal_img.shape[1] // 2, goal_img.shape[0] // 2),
+                      interpolation=cv2.INTER_AREA)
+    assert outline_contrast(half, goal_true, k) == pytest.approx(full, rel=0.3)
 
 
 def test_a_goal_the_cnn_sees_end_for_end_is_turned_back_by_the_outline(renders):

@@ -519,6 +519,48 @@ def test_cnn_aligned_needs_a_part_relative_model(make_harness, sure_model_path):
     assert pose_cov_stamped_to_estimate(msg)[1]             # no check: valid, as the CNN says
 
 
+def test_a_goal_the_part_barely_stands_out_in_is_taken_with_a_warning(make_harness,
+                                                                      sure_model_path):
+    """cnn_aligned measures the goal's outline contrast: below min_goal_contrast the goal is
+    set all the same, and the reply, the log and diagnostics (WARN) say so; 0 = no warning."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from cnn_ibvs_ros.simulation.sim import MH5Sim, pose_from_part_relative
+    h = make_harness(model=sure_model_path, method='cnn_aligned')
+    h.estimate_for(rgb_to_image_msg(GOAL, stamp(1)))
+    assert h.trigger('capture_goal').success                # (the constant CNN pose)
+    sim = MH5Sim()
+    sim.place(pose_from_part_relative(h.node.goal_pose, sim.part_pose(), sim.block_top_z))
+    render = sim.render().copy()
+    sim.close()
+    mean = render.mean(axis=(0, 1))
+    dim = np.clip(mean + 0.1 * (render - mean), 0, 255).round().astype(np.uint8)
+    statuses = []
+    h.tester.create_subscription(
+        DiagnosticArray, '/diagnostics',
+        lambda m: statuses.extend(s for s in m.status if s.name.endswith(': estimator')), 10)
+    h.estimate_for(rgb_to_image_msg(render, stamp(2)))
+    response = h.trigger('capture_goal')
+    assert response.success and 'warning' not in response.message, response.message
+    h.estimate_for(rgb_to_image_msg(dim, stamp(3)))
+    response = h.trigger('capture_goal')
+    assert response.success and h.node.goal_pose is not None   # taken all the same
+    assert 'warning' in response.message and 'stands out by only 4' in response.message, \
+        response.message
+
+    def warned():
+        values = statuses and dict((v.key, v.value) for v in statuses[-1].values)
+        return values and values['goal contrast'] and float(values['goal contrast']) < 10.0
+    assert h.spin_until(warned, timeout=5.0)
+    assert statuses[-1].level == DiagnosticStatus.WARN and 'goal: ' in statuses[-1].message
+    assert not h.set_param('min_goal_contrast', -1.0).successful
+    assert h.set_param('min_goal_contrast', 0.0).successful
+    h.estimate_for(rgb_to_image_msg(dim, stamp(4)))
+    response = h.trigger('capture_goal')
+    assert response.success and 'warning' not in response.message, response.message
+    with pytest.raises(ValueError, match='min_goal_contrast=nan: must be >= 0'):
+        make_harness(model=sure_model_path, method='cnn_aligned', min_goal_contrast=float('nan'))
+
+
 def test_cnn_aligned_gets_the_arms_height_change_at_each_frames_stamp(make_harness,
                                                                       sure_model_path):
     """robot_description + joint_states -> the camera's height; the goal image's stamp and

@@ -256,6 +256,22 @@ def test_scene_randomisation_is_seeded_and_reports_what_it_drew(sim):
     sim.reset_scene()
 
 
+def test_a_trials_scene_change_is_seeded_and_keeps_the_light_where_asked(sim):
+    """change_scene (the sim node's ~/randomize_scene, the demo's trials): the distractor
+    count from (low, high), a new light only with randomize_lights, the same for the same seed."""
+    sim.reset_scene()
+    nominal = sim.render().copy()
+    first = sim.change_scene(np.random.default_rng(7), True, (3, 5))
+    image = sim.render().copy()
+    assert first == sim.change_scene(np.random.default_rng(7), True, (3, 5))
+    np.testing.assert_array_equal(sim.render(), image)
+    assert 3 <= len(first['distractors']) <= 5 and first['platform_surface'] == 'platform_eval'
+    sim.reset_scene()
+    drawn = sim.change_scene(np.random.default_rng(7), False, (0, 0))
+    assert drawn == {'distractors': []}
+    np.testing.assert_array_equal(sim.render(), nominal)     # the nominal scene, untouched
+
+
 def test_a_light_draw_is_in_the_very_next_frame(sim):
     # The lights' world poses follow the draw at once, not only after the next physics step.
     sim.reset_scene()

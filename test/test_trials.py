@@ -1,4 +1,5 @@
 """Demo scenario trials: draws stay within the targets and the training range; summaries are right."""
+import json
 import math
 
 import numpy as np
@@ -81,3 +82,4 @@ def test_summary_medians_and_rate():
     table = format_table(results)
     assert 'NO' in table and 'timed out' in table and 'no_part' in format_suite(results)
     assert '"convergence_rate"' in results_json(results) and '"groups"' in results_json(results)
+    assert json.loads(results_json(results, 12))['seed'] == 12      # (what scene-contrast reads)

@@ -215,12 +215,13 @@ def format_table(results):
     return '\n'.join(lines)
 
 
-def results_json(results):
-    """JSON text of the summaries (overall and per scenario / method) and every trial."""
+def results_json(results, seed=None):
+    """JSON text of the summaries (overall and per scenario / method), every trial and the
+    trials' ``seed`` (that of :func:`draw_scenario_trials`; None: not said)."""
     trials = []
     for r in results:
         d = asdict(r)
         d.pop('steps_series')
         trials.append(d)
     return json.dumps({'summary': summarize(results), 'groups': summarize_groups(results),
-                       'trials': trials}, indent=2)
+                       'seed': seed, 'trials': trials}, indent=2)

@@ -260,6 +260,7 @@ class PartAlignedEstimator:
         self._pool = None       # the thread that registers a tracked frame beside the check
         self._searcher = None   # the thread of the wide search, and the search running there
         self._wide = None
+        self.goal_contrast = None   # outline_contrast of the refined goal, None: no refined goal
         self.last_stats = {}
 
     def __getattr__(self, name):
@@ -288,13 +289,14 @@ class PartAlignedEstimator:
     def estimate_goal(self, image):
         """The CNN's goal estimate, refined by fitting the part's outline to the goal image's
         edges.  A valid one whose outline fits replaces the goal (edge points inside the
-        fitted outline); one that does not fit leaves no goal to align with (the CNN's goal
-        goes out); an invalid one leaves the previous goal as it was."""
+        fitted outline) and sets ``goal_contrast`` (:func:`outline_contrast` there); one that
+        does not fit leaves no goal to align with (the CNN's goal goes out, ``goal_contrast``
+        None); an invalid one leaves the previous goal as it was."""
         estimate = self.cnn.estimate_goal(image)
         self.last_stats = {'goal_outline': False}     # (True: the goal refined, points taken)
         if not estimate.valid:
             return estimate
-        self._goal = self._track = self._last_good = self._wide = None
+        self._goal = self._track = self._last_good = self._wide = self.goal_contrast = None
         k = self._camera(image.shape)
         # From the CNN's pose and from the part turned end for end (the CNN's flips): the
         # outline with more of its points on an edge (the chamfer corner and the step tell).
@@ -312,7 +314,8 @@ class PartAlignedEstimator:
         if len(points) < self.min_points:
             return estimate
         self._goal = (goal_pose, points - centre, point_normals, k)
-        self.last_stats['goal_outline'] = True
+        self.goal_contrast = outline_contrast(image, goal_pose, k)
+        self.last_stats.update(goal_outline=True, goal_contrast=self.goal_contrast)
         return Estimate(goal_pose, True, estimate.confidence, PART_FRAME, ALIGNED_SIGMA ** 2)
 
     def _fit_outline(self, image, pose, k, min_inliers):
@@ -701,3 +704,28 @@ class PartAlignedEstimator:
         lo = np.clip(np.floor(points.min(axis=0) - margin), 0, [w - 1, h - 1]).astype(int)
         hi = np.clip(np.ceil(points.max(axis=0) + margin), lo + 1, [w, h]).astype(int)
         return gradient_pyramid(image[lo[1]:hi[1], lo[0]:hi[0]], lo - centre, levels)
+
+
+# How far inside and outside the outline (px) outline_contrast samples its two sides, and the
+# contrast (grey levels) below which the servo runs missed a third of the time (above it 1 %).
+CONTRAST_SIDE_PX, LOW_CONTRAST = 2.5, 10.0
+
+
+def outline_contrast(image, pose, intrinsics):
+    """How much the part stands out in ``image`` (RGB, its camera: ``intrinsics``) seen from
+    part-frame ``pose``: the median over the outline's points of the largest colour channel's
+    difference (grey levels) between :data:`CONTRAST_SIDE_PX` inside and outside the outline.
+    Along the scenarios' servo runs most misses had less than :data:`LOW_CONTRAST`."""
+    k = dict(intrinsics)
+    if (image.shape[1], image.shape[0]) != (k['width'], k['height']):
+        k = scale_intrinsics(k, image.shape[1], image.shape[0])
+    points, normals = PartAlignedEstimator._outline(pose, k, CHECK_EVERY)
+    points = points + np.array([k['cx'], k['cy']])
+    colours = np.asarray(image)[..., :3].astype(np.float32)
+
+    def sample(at):
+        at = at.astype(np.float32)
+        return cv2.remap(colours, at[:, :1], at[:, 1:], cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE)[:, 0, :]
+    step = CONTRAST_SIDE_PX * normals
+    return float(np.median(np.abs(sample(points - step) - sample(points + step)).max(axis=1)))

@@ -51,7 +51,7 @@ from cnn_ibvs_ros.nodes.node_main import run_node
 from cnn_ibvs_ros.learning.checkpoint import CheckpointError, load_estimator
 from cnn_ibvs_ros.learning.classical import ClassicalEstimator
 from cnn_ibvs_ros.learning.crop_stage import load_crop_stage
-from cnn_ibvs_ros.learning.part_alignment import PartAlignedEstimator
+from cnn_ibvs_ros.learning.part_alignment import LOW_CONTRAST, PartAlignedEstimator
 from cnn_ibvs_ros.learning.part_gate import PartGatedEstimator
 from cnn_ibvs_ros.core.estimate import CAMERA_FRAME, PART_FRAME
 from cnn_ibvs_ros.simulation.tf_frames import estimated_part_transform
@@ -124,6 +124,9 @@ class PoseEstimatorNode(Node):
         problem = _height_error_problem(self.get_parameter('max_height_error').value)
         if problem:
             raise ValueError(f'parameter {problem}')
+        problem = _contrast_problem(self.get_parameter('min_goal_contrast').value)
+        if problem:
+            raise ValueError(f'parameter {problem}')
         self._lock = threading.Lock()
         self._joints_arrived = threading.Condition(self._lock)
         self._stopping = False
@@ -142,6 +145,7 @@ class PoseEstimatorNode(Node):
         self._heights = HeightHistory()   # joint_states -> the camera's height in the arm's base
         self._chain_joints = None    # robot_description: the joints camera_link's height needs
         self._goal_height = None     # the camera's height at the goal image, None: unknown
+        self._goal_contrast = None   # cnn_aligned: the goal's outline_contrast, None: unknown
         self._last_height_change = None   # the latest frame's (diagnostics)
         self._reported_missing = 0
         # The one thread that runs torch: it loads the model, then serves frames and goals.
@@ -261,6 +265,12 @@ class PoseEstimatorNode(Node):
             "more than this (m) does not count (the part rests on the platform it was taught "
             "on); 0 = the arm's height is not used",
             ParameterType.PARAMETER_DOUBLE, constraints=f'in [0, {MAX_HEIGHT_ERROR:g}] m'))
+        self.declare_parameter('min_goal_contrast', LOW_CONTRAST, desc(
+            "method cnn_aligned: warn (log, ~/capture_goal's reply, diagnostics) when the part's "
+            'outline stands out from its surroundings in the goal image by less than this '
+            '(grey levels, the median over the outline of the largest colour channel\'s step): '
+            'servo runs in light that dim missed a third of the time (docs/integration.md); '
+            '0 = no warning', ParameterType.PARAMETER_DOUBLE, constraints='>= 0 grey levels'))
         self.declare_parameter('camera_link', CAMERA_FRAME, desc(
             "the camera's link in robot_description, whose height max_height_error uses",
             string, read_only=True))
@@ -301,6 +311,9 @@ class PoseEstimatorNode(Node):
             if param.name == 'max_height_error' and _height_error_problem(param.value):
                 return SetParametersResult(
                     successful=False, reason=_height_error_problem(param.value))
+            if param.name == 'min_goal_contrast' and _contrast_problem(param.value):
+                return SetParametersResult(
+                    successful=False, reason=_contrast_problem(param.value))
             if param.name == 'goal_image_path' and param.value:
                 try:
                     self._staged_goal = (param.value, load_image_file(param.value))
@@ -420,16 +433,29 @@ class PoseEstimatorNode(Node):
                                     f"{'the current goal is kept' if kept else 'no goal now'}")
             raise GoalRefused(estimate.reason)
         pose = estimate.pose
+        contrast = getattr(self._estimator, 'goal_contrast', None)
+        note = self._contrast_note(contrast)
         with self._lock:
             if generation != self._goal_generation:   # cleared or replaced meanwhile
-                return pose
-            self._goal_pose = pose
+                return pose, note
+            self._goal_pose, self._goal_contrast = pose, contrast
             # (only a captured frame is known to show the arm's pose at its stamp)
             self._goal_height = self._heights.at(stamp_to_seconds(stamp)) if captured else None
             stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
             self._goal_pub.publish(pose4_to_pose_stamped(pose, stamp, self._frame_id))
         self.get_logger().info(f'goal set from {source}: {_format_pose(pose)}')
-        return pose
+        if note:
+            self.get_logger().warn(f'goal from {source}: {note}')
+        return pose, note
+
+    def _contrast_note(self, contrast):
+        """The warning for a goal whose outline contrast is below ``min_goal_contrast``, or ''."""
+        least = self.get_parameter('min_goal_contrast').value
+        if contrast is None or contrast >= least:
+            return ''
+        return (f"the part's outline stands out by only {contrast:.1f} grey levels (< "
+                f'min_goal_contrast {least:g}): in light this dim many frames are refused; '
+                'light the part or give it a background it stands out from')
 
     def _on_goal_image(self, msg):
         try:
@@ -455,7 +481,7 @@ class PoseEstimatorNode(Node):
             return response
         future = self._set_goal(image, 'captured camera frame', msg.header.stamp, captured=True)
         try:
-            pose = future.result(timeout=GOAL_WAIT_S)
+            pose, note = future.result(timeout=GOAL_WAIT_S)
         except GoalRefused as exc:
             response.success = False
             response.message = f'goal refused: {exc}'
@@ -465,7 +491,8 @@ class PoseEstimatorNode(Node):
             response.message = f'goal estimate failed: {exc!r}'
             return response
         response.success = True
-        response.message = 'goal captured: ' + _format_pose(pose)
+        response.message = 'goal captured: ' + _format_pose(pose) + (
+            f'; warning: {note}' if note else '')
         return response
 
     def _on_clear_goal(self, request, response):
@@ -483,11 +510,16 @@ class PoseEstimatorNode(Node):
             counts, missing, estimate = dict(self._counts), self._gaps.missing, self._last_estimate
             outline = self._last_outline
             height = self._height_status(self._last_height_change)
+            contrast = self._goal_contrast
+        goal_note = self._contrast_note(contrast)
         level, message = DiagnosticStatus.OK, 'estimating'
         if estimate is None:
             level, message = DiagnosticStatus.WARN, 'no camera frame estimated yet'
         elif not estimate.valid:
             level, message = DiagnosticStatus.WARN, f'invalid: {estimate.reason}'
+        if goal_note:
+            level = max(level, DiagnosticStatus.WARN)
+            message += f'; goal: {goal_note}'
         if missing > self._reported_missing:
             level = max(level, DiagnosticStatus.WARN)
             message += f'; {missing - self._reported_missing} frame(s) missing in the last period'
@@ -499,6 +531,8 @@ class PoseEstimatorNode(Node):
                            value='' if estimate is None else f'{estimate.confidence:.3f}'),
                   KeyValue(key='pose outline',
                            value='' if outline is None else f'{outline:.3f}'),
+                  KeyValue(key='goal contrast',
+                           value='' if contrast is None else f'{contrast:.1f}'),
                   KeyValue(key='arm height', value=height),
                   KeyValue(key='missing frames', value=str(missing))]
         values += [KeyValue(key=f'{key} frames', value=str(n)) for key, n in counts.items()]
@@ -542,7 +576,7 @@ class PoseEstimatorNode(Node):
         """(Under the lock.)  No goal now: stale goal jobs do not publish, and the latched
         "no goal" goes out."""
         self._goal_generation += 1
-        self._goal_pose = self._goal_height = None
+        self._goal_pose = self._goal_height = self._goal_contrast = None
         self._publish_no_goal()
 
     # ---------------------------------------------------------------- the arm's height
@@ -648,6 +682,13 @@ class PoseEstimatorNode(Node):
             self._stopping = True
         self._worker.shutdown(wait=True, cancel_futures=True)
         return super().destroy_node()
+
+
+def _contrast_problem(value):
+    """Why ``min_goal_contrast`` = ``value`` is refused, or ''."""
+    if not (math.isfinite(value) and value >= 0.0):
+        return f'min_goal_contrast={value}: must be >= 0 (grey levels)'
+    return ''
 
 
 def _height_error_problem(value):

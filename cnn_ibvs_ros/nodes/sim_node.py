@@ -25,8 +25,8 @@ from cnn_ibvs_ros.nodes.image_conversion import rgb_to_image_msg
 from cnn_ibvs_ros.nodes.msg_conversions import (pose4_to_pose_stamped, pose_stamped_to_pose4,
                                           stamp_to_seconds, twist_stamped_to_twist4)
 from cnn_ibvs_ros.core.estimate import BASE_FRAME
-from cnn_ibvs_ros.simulation.sim import (DISTRACTOR_REACH, DISTRACTORS, SCENE_VARIANTS, MH5Sim,
-                                         SimConfig, add_camera_noise)
+from cnn_ibvs_ros.simulation.sim import (DISTRACTORS, SCENE_VARIANTS, MH5Sim, SimConfig,
+                                         add_camera_noise)
 from cnn_ibvs_ros.nodes.sim_tf import SimTf
 
 CAMERA_FRAME = 'camera_optical_frame'
@@ -298,15 +298,8 @@ class MH5SimNode(Node):
     def _on_randomize_scene(self, request, response):
         seed = self._param('scene_seed')
         rng = self._scene_rng if seed < 0 else np.random.default_rng([seed, 1])
-        low, high = self._param('distractors')
-        count = int(rng.integers(low, high + 1))
-        if self._param('randomize_lights'):
-            drawn = self.sim.randomize_appearance(rng, self._param('scene_variant'))
-        else:
-            self.sim.reset_appearance()
-            drawn = {}
-        reach = DISTRACTOR_REACH[self._param('scene_variant')]
-        drawn['distractors'] = self.sim.place_distractors(rng, count, reach=reach)
+        drawn = self.sim.change_scene(rng, self._param('randomize_lights'),
+                                      self._param('distractors'), self._param('scene_variant'))
         if seed >= 0:
             drawn['scene_seed'] = seed
         self._publish_state()

@@ -563,6 +563,20 @@ class MH5Sim:
         mujoco.mj_forward(self.model, self.data)
         return placed
 
+    def change_scene(self, rng, randomize_lights, distractors, variant='eval'):
+        """The change of a scenario trial (the simulator node's ``~/randomize_scene``): from
+        ``rng``, the number of distractors in ``distractors`` (low, high), then a new
+        appearance (``randomize_lights``; else the nominal one), then the distractors; a dict
+        of the draw."""
+        count = int(rng.integers(distractors[0], distractors[1] + 1))
+        if randomize_lights:
+            drawn = self.randomize_appearance(rng, variant)
+        else:
+            self.reset_appearance()
+            drawn = {}
+        drawn['distractors'] = self.place_distractors(rng, count, reach=DISTRACTOR_REACH[variant])
+        return drawn
+
     def randomize_scene(self, rng, variant='train', max_distractors=len(DISTRACTORS)):
         """:meth:`randomize_appearance` plus 0..``max_distractors`` distractors; a dict of the draw."""
         drawn = self.randomize_appearance(rng, variant)

@@ -21,6 +21,7 @@ COMMANDS = {
     'bench-net': ('cnn_ibvs_ros.tools.bench_net', 'network inference latency and training throughput'),
     'bench-align': ('cnn_ibvs_ros.tools.bench_align', 'the fine stage (cnn_aligned) against the CNN on rendered goal / current pairs'),
     'bench-loop': ('cnn_ibvs_ros.tools.bench_loop', 'image-to-estimate / image-to-command latency over DDS'),
+    'scene-contrast': ('cnn_ibvs_ros.tools.scene_contrast', 'how much the part stood out in each trial of a demo run, against its outcome'),
     'faults': ('cnn_ibvs_ros.tools.faults', 'fault injection on the running loop (kills, garbage, clock stop) and a soak'),
     'stream-check': ('cnn_ibvs_ros.tools.stream_check', 'do camera frames of real sizes cross DDS between processes'),
 }

@@ -381,7 +381,7 @@ def _run(args):
             rclpy.try_shutdown()
     if not results:
         return 1
-    report = results_json(results)
+    report = results_json(results, args.seed)
     (out / 'results.json').write_text(report)
     print(report if args.json else format_table(results))
     where = sys.stderr if args.json else sys.stdout     # (--json: stdout holds the JSON alone)
