@@ -707,7 +707,7 @@ class PartAlignedEstimator:
 
 
 # How far inside and outside the outline (px) outline_contrast samples its two sides, and the
-# contrast (grey levels) below which the servo runs missed a third of the time (above it 1 %).
+# contrast (grey levels) below which the servo runs missed a third of the time (above it 0.6 %).
 CONTRAST_SIDE_PX, LOW_CONTRAST = 2.5, 10.0
 
 
