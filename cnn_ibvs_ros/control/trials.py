@@ -134,11 +134,17 @@ class TrialResult:
     @property
     def reached(self):
         """Converged and within REACHED_TOLERANCE of the taught view (TRUE, part-relative)."""
-        return bool(self.converged and np.all(np.abs(self.final_true_error) <= REACHED_TOLERANCE))
+        return reached(self.converged, self.final_true_error)
 
     @property
     def initial_true_error(self):
         return pose_error(self.start, self.goal).tolist()
+
+
+def reached(converged, final_true_error):
+    """Whether a trial that ``converged`` (or not) with ``final_true_error`` (x, y, z, rz; m,
+    rad) reached the taught view: converged within REACHED_TOLERANCE."""
+    return bool(converged and np.all(np.abs(final_true_error) <= REACHED_TOLERANCE))
 
 
 def true_error(current, goal):

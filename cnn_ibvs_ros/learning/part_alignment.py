@@ -315,7 +315,7 @@ class PartAlignedEstimator:
             return estimate
         self._goal = (goal_pose, points - centre, point_normals, k)
         self.goal_contrast = outline_contrast(image, goal_pose, k)
-        self.last_stats.update(goal_outline=True, goal_contrast=self.goal_contrast)
+        self.last_stats['goal_outline'] = True
         return Estimate(goal_pose, True, estimate.confidence, PART_FRAME, ALIGNED_SIGMA ** 2)
 
     def _fit_outline(self, image, pose, k, min_inliers):

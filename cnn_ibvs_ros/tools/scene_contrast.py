@@ -16,17 +16,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from cnn_ibvs_ros.control.trials import REACHED_TOLERANCE, draw_scenario_trials
+from cnn_ibvs_ros.control.trials import draw_scenario_trials, reached
 from cnn_ibvs_ros.learning.part_alignment import LOW_CONTRAST, outline_contrast
 from cnn_ibvs_ros.simulation.sim import MH5Sim, SimConfig, pose_from_part_relative
 
 BANDS = (0.0, 5.0, LOW_CONTRAST, 15.0, 20.0, 30.0, 50.0, float('inf'))   # grey levels
-
-
-def reached(trial):
-    """Whether a results.json trial reached the taught view (as ``TrialResult.reached``)."""
-    return bool(trial['converged'] and np.all(np.abs(trial['final_true_error'])
-                                              <= REACHED_TOLERANCE))
 
 
 def goal_view_contrast(sim, trial):
@@ -47,26 +41,23 @@ def goal_view_contrast(sim, trial):
 
 def measure(runs, progress=True):
     """Rows (seed, scenario, method, index, reached, contrast) of every trial with the part in
-    ``runs``: (seed, results.json dict) pairs."""
-    plan = []
-    for seed, results in runs:
-        drawn = {}
-        for t in results['trials']:
-            if t['scenario'] == 'no_part':
-                continue
-            if t['scenario'] not in drawn:
-                count = 1 + max(u['index'] for u in results['trials']
-                                if u['scenario'] == t['scenario'])
-                drawn[t['scenario']] = draw_scenario_trials(t['scenario'], count, seed,
-                                                            SimConfig().block_xy_yaw)
-            plan.append((seed, t, drawn[t['scenario']][t['index']]))
+    ``runs``: (seed, results.json dict) pairs.  A scene several methods ran in is rendered once."""
+    plan = [(seed, t) for seed, results in runs for t in results['trials']
+            if t['scenario'] != 'no_part']
+    part = SimConfig().block_xy_yaw
+    contrasts = {}      # (seed, scenario, index) -> contrast
     sim = MH5Sim()
     try:
-        return [dict(seed=seed, scenario=t['scenario'], method=t['method'], index=t['index'],
-                     reached=reached(t), contrast=round(goal_view_contrast(sim, trial), 2))
-                for seed, t, trial in tqdm(plan, unit='trial', disable=not progress)]
+        for seed, t in tqdm(plan, unit='trial', disable=not progress):
+            key = (seed, t['scenario'], t['index'])
+            if key not in contrasts:     # (trial i depends on (seed, scenario, i) alone)
+                trial = draw_scenario_trials(t['scenario'], t['index'] + 1, seed, part)[-1]
+                contrasts[key] = round(goal_view_contrast(sim, trial), 2)
     finally:
         sim.close()
+    return [dict(seed=seed, scenario=t['scenario'], method=t['method'], index=t['index'],
+                 reached=reached(t['converged'], t['final_true_error']),
+                 contrast=contrasts[(seed, t['scenario'], t['index'])]) for seed, t in plan]
 
 
 def bands(rows):
