@@ -13,6 +13,7 @@ from cnn_ibvs_ros.learning.part_alignment import (ALIGNED_SIGMA, LOW_CONTRAST, P
                                                   compose_motion, motion_from_warp,
                                                   outline_contrast, part_turned, relative_motion,
                                                   warp_from_motion)
+from cnn_ibvs_ros.simulation.sim import add_camera_noise
 
 GOAL = np.array([0.004, -0.006, 0.30, 0.3])      # camera in the part frame (m, rad)
 
@@ -155,15 +156,23 @@ def test_the_goal_is_refined_by_the_part_outline(renders):
 
 def test_outline_contrast_is_the_parts_step_across_its_outline(renders):
     """Grey levels between the two sides of the outline: a tenth of every step gives a tenth
-    of it, a flat image none; another image size is the same camera resized."""
+    of it, a flat image none, sensor noise little; another image size is the same camera
+    resized."""
     (goal_img, _), (goal_true, _) = renders
     k = default_intrinsics()
     full = outline_contrast(goal_img, goal_true, k)
-    assert full > 2 * LOW_CONTRAST                             # (41 in the nominal light)
+    assert full > 2 * LOW_CONTRAST                             # (40 in the nominal light)
     mean = goal_img.mean(axis=(0, 1))
     dim = np.clip(mean + 0.1 * (goal_img - mean), 0, 255).round().astype(np.uint8)
     assert outline_contrast(dim, goal_true, k) == pytest.approx(0.1 * full, abs=1.0)
     assert outline_contrast(np.full_like(goal_img, 128), goal_true, k) == 0.0
+    # Sensor noise (std 8) adds little: the colours are blurred first (unblurred, it read
+    # 9.6 on a flat frame, and more than 10 for this part of 4).
+    rng = np.random.default_rng(0)
+    flat = add_camera_noise(np.full_like(goal_img, 128), rng, 8.0)
+    assert outline_contrast(flat, goal_true, k) < 0.5 * LOW_CONTRAST
+    noisy = add_camera_noise(dim, rng, 8.0)
+    assert outline_contrast(noisy, goal_true, k) < LOW_CONTRAST
     import cv2
     half = cv2.resize(goal_img, (goal_img.shape[1] // 2, goal_img.shape[0] // 2),
                       interpolation=cv2.INTER_AREA)

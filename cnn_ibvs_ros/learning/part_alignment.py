@@ -707,21 +707,31 @@ class PartAlignedEstimator:
 
 
 # How far inside and outside the outline (px) outline_contrast samples its two sides, and the
-# contrast (grey levels) below which the servo runs missed a third of the time (above it 0.6 %).
+# contrast (grey levels) below which the servo runs missed a third of the time (above it 0.4 %).
 CONTRAST_SIDE_PX, LOW_CONTRAST = 2.5, 10.0
+# Blur (px) of the colours outline_contrast samples, the fine stage's: sensor noise of std 8
+# added ~5 grey levels to a part of 5-15 unblurred, ~1 blurred (renders without noise: -2 %).
+CONTRAST_BLUR_SIGMA = 1.0
 
 
 def outline_contrast(image, pose, intrinsics):
     """How much the part stands out in ``image`` (RGB, its camera: ``intrinsics``) seen from
     part-frame ``pose``: the median over the outline's points of the largest colour channel's
-    difference (grey levels) between :data:`CONTRAST_SIDE_PX` inside and outside the outline.
+    difference (grey levels) between :data:`CONTRAST_SIDE_PX` inside and outside the outline,
+    on the image blurred by :data:`CONTRAST_BLUR_SIGMA` (so that sensor noise counts little).
     Along the scenarios' servo runs most misses had less than :data:`LOW_CONTRAST`."""
     k = dict(intrinsics)
     if (image.shape[1], image.shape[0]) != (k['width'], k['height']):
         k = scale_intrinsics(k, image.shape[1], image.shape[0])
     points, normals = PartAlignedEstimator._outline(pose, k, CHECK_EVERY)
     points = points + np.array([k['cx'], k['cy']])
-    colours = np.asarray(image)[..., :3].astype(np.float32)
+    h, w = image.shape[:2]
+    margin = CONTRAST_SIDE_PX + 4.0 * CONTRAST_BLUR_SIGMA + 2.0     # (the blur's support)
+    lo = np.clip(np.floor(points.min(axis=0) - margin), 0, [w - 1, h - 1]).astype(int)
+    hi = np.clip(np.ceil(points.max(axis=0) + margin), lo + 1, [w, h]).astype(int)
+    colours = cv2.GaussianBlur(np.asarray(image)[lo[1]:hi[1], lo[0]:hi[0], :3].astype(np.float32),
+                               (0, 0), CONTRAST_BLUR_SIGMA)
+    points = points - lo
 
     def sample(at):
         at = at.astype(np.float32)
