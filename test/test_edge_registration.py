@@ -3,7 +3,6 @@ import math
 
 import cv2
 import numpy as np
-import pytest
 
 from cnn_ibvs_ros.learning import edge_registration
 from cnn_ibvs_ros.learning.edge_registration import (CHAMFER_CAP, chamfer_starts, colour_gradients,
@@ -67,28 +66,6 @@ def test_a_known_similarity_is_recovered_whatever_the_contrast():
     assert inliers > 0.9 and rms < 0.4
     moved, expected = (points @ w[:, :2].T + w[:, 2] for w in (warp, truth))
     assert np.max(np.linalg.norm(moved - expected, axis=1)) < 0.2      # px
-
-
-def test_a_known_scale_is_held_and_rotation_and_shift_are_fitted():
-    """With ``scale`` (the camera's depth known from elsewhere) the warp ends at exactly that
-    scale from a start at another, rotation and shift fitted; held 2 % off the truth it stays
-    there, where the free fit goes back to the truth's."""
-    goal = pattern()
-    points, normals, _ = edge_points(goal, np.full(SIZE, 255, np.uint8))
-    truth = similarity(1.04, 3.0, -5.0, 4.0)
-    current = cv2.warpAffine(goal, truth, (SIZE[1], SIZE[0]), flags=cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_REPLICATE)
-    pyramid = gradient_pyramid(current, origin=(0.0, 0.0))
-    identity = similarity(1.0, 0.0, 0.0, 0.0)
-    warp, inliers, _ = register(points, normals, pyramid, identity, scale=1.04)
-    assert math.hypot(warp[0, 0], warp[1, 0]) == pytest.approx(1.04, abs=1e-12)
-    assert inliers > 0.9
-    moved, expected = (points @ w[:, :2].T + w[:, 2] for w in (warp, truth))
-    assert np.max(np.linalg.norm(moved - expected, axis=1)) < 0.2      # px
-    held, _, _ = register(points, normals, pyramid, identity, scale=1.02)
-    assert math.hypot(held[0, 0], held[1, 0]) == pytest.approx(1.02, abs=1e-12)
-    free, _, _ = register(points, normals, pyramid, similarity(1.02, 0.0, 0.0, 0.0))
-    assert math.hypot(free[0, 0], free[1, 0]) == pytest.approx(1.04, abs=2e-3)
 
 
 def test_an_image_registered_onto_itself_comes_back_to_the_identity():

@@ -132,27 +132,6 @@ def test_the_arms_height_decides_z(renders):
     assert not estimate.valid and "off the arm's" in estimate.reason, estimate.reason
 
 
-def test_with_the_arms_height_the_registration_that_goes_out_is_at_its_standoff(renders):
-    """x, y and Rz come from a registration held at the arm's standoff (the warp's scale
-    the arm's), refined from the free one that agrees with it, so that the outline check
-    sees the pose that goes out: its motion's z is the arm's height change, wherever within
-    max_height_error the images' scale puts it."""
-    (goal_img, cur_img), (goal_true, cur_true) = renders
-    true_change = cur_true[2] - goal_true[2]
-    cnn = StubCNN()
-    cnn.poses = [(goal_true, True)] + [(cur_true, True)] * 2
-    estimator = PartAlignedEstimator(cnn)
-    goal = estimator.estimate_goal(goal_img)
-    fx = default_intrinsics()['fx']
-    for change in (true_change, true_change + 0.003):
-        estimator._track = None
-        estimate = estimator.estimate(cur_img, change)
-        assert estimate.valid and estimator.last_stats['aligned'], estimate.reason
-        motion = motion_from_warp(estimator._track[1], goal.pose[2], fx)
-        assert motion[2] == pytest.approx(change, abs=1e-6)
-        assert np.all(np.abs(_motion_error(estimate, goal, cur_true, goal_true)[:2]) < 0.5e-3)
-
-
 def test_the_goal_is_refined_by_the_part_outline(renders):
     """The CNN's goal pose, typically wrong by mm, comes back fitted to the part's outline."""
     (goal_img, _), (goal_true, _) = renders

@@ -9,8 +9,6 @@ colour moves nothing; edges that are not the part's (shadows, the platform's tex
 distractors) fall out as outliers.  Points are in any common pixel frame (the caller's
 centred pixels); warps are 2x3 ``[[a, -b, tx], [b, a, ty]]`` with ``current ~ warp [goal; 1]``.
 """
-import math
-
 import cv2
 import numpy as np
 
@@ -102,27 +100,18 @@ def edge_points(image, mask, max_points=400, min_fraction=0.15, blur_sigma=1.0):
     return points, normals, s
 
 
-def _solve(points, normals, targets, weights, scale=None):
-    """Weighted least-squares similarity minimising the normal distances to ``targets``;
-    ``scale``: its scale held at this value (rotation and shift fitted alone), None: fitted."""
+def _solve(points, normals, targets, weights):
+    """Weighted least-squares similarity minimising the normal distances to ``targets``."""
     centre = weights @ points / weights.sum()
     p = points - centre
     nx, ny = normals[:, 0], normals[:, 1]
-    rhs = nx * targets[:, 0] + ny * targets[:, 1]
     jac = np.empty((len(p), 4))      # (filled column by column: np.stack costs twice as much)
     jac[:, 0] = nx * p[:, 0] + ny * p[:, 1]
     jac[:, 1] = ny * p[:, 0] - nx * p[:, 1]
     jac[:, 2], jac[:, 3] = nx, ny
-    if scale is not None:    # (a, b) = scale (1, angle), linearised in the angle
-        rhs = rhs - scale * jac[:, 0]
-        jac = jac[:, 1:] * [scale, 1.0, 1.0]
+    rhs = nx * targets[:, 0] + ny * targets[:, 1]
     wj = jac * weights[:, None]
-    solved = np.linalg.solve(wj.T @ jac + 1e-9 * np.eye(jac.shape[1]), wj.T @ rhs)
-    if scale is None:
-        a, b, tx, ty = solved
-    else:
-        angle, tx, ty = solved
-        a, b = scale * math.cos(angle), scale * math.sin(angle)
+    a, b, tx, ty = np.linalg.solve(wj.T @ jac + 1e-9 * np.eye(4), wj.T @ rhs)
     rot = np.array([[a, -b], [b, a]])
     return np.hstack([rot, (np.array([tx, ty]) - rot @ centre)[:, None]])
 
@@ -162,14 +151,12 @@ def gradient_pyramid(image, origin, levels=LEVELS):
     return pyramid
 
 
-def register(points, normals, pyramid, warp, max_settle=MAX_SETTLE, settled_px=SETTLED_PX,
-             scale=None):
+def register(points, normals, pyramid, warp, max_settle=MAX_SETTLE, settled_px=SETTLED_PX):
     """Fit the similarity that puts ``points`` (with ``normals``) on the edges of the
     ``pyramid`` (:func:`gradient_pyramid`), coarse to fine, starting from ``warp``.  Returns
     (warp, inlier fraction, rms of the inliers' normal distances in px) or None when too few
     edges were found to fit.  ``max_settle``: most extra passes at each level's last radius,
-    until a pass moves no point by ``settled_px``.  ``scale``: the warp's scale, where it is
-    known (the camera's depth from elsewhere): held there, rotation and shift fitted alone."""
+    until a pass moves no point by ``settled_px``."""
     warp = np.asarray(warp, np.float64).copy()
     for factor, gx, gy, origin, radii in pyramid:
         pts = points / factor
@@ -184,8 +171,7 @@ def register(points, normals, pyramid, warp, max_settle=MAX_SETTLE, settled_px=S
             if np.count_nonzero(weights) < 8:
                 return None
             targets = moved + np.nan_to_num(d)[:, None] * rot
-            update = _solve(moved, rot, targets, weights, None if scale is None else
-                            scale / math.hypot(warp[0, 0], warp[1, 0]))
+            update = _solve(moved, rot, targets, weights)
             warp = update @ np.vstack([warp, [0.0, 0.0, 1.0]])
             if radius == radii[-1] and np.max(np.abs(moved @ update[:, :2].T + update[:, 2]
                                                      - moved)) < settled_px:

@@ -128,9 +128,6 @@ ALIGNED_SIGMA = np.array([0.3e-3, 0.3e-3, 1.0e-3, math.radians(0.2)])
 TRACK_INLIER_DROP = 0.1
 # The acquisition's search at full resolution alone (radii, px; most extra passes).
 FINE_RADII, FINE_SETTLE = (4.0, 3.0, 2.0, 1.5), 12
-# Search radii (px) of a registration held at the arm's standoff from the free one that agrees
-# with it (its scale within max_height_error: ~1 px at the outline).
-REFINE_RADII = (2.0, 1.5)
 # The chamfer search around the CNN's motion: rotations (rad), scales (the CNN's z is its
 # weakest axis: 12 % is ~35 mm at 0.3 m), shifts (px), points scored, starts kept; the margin
 # (px) of the image searched around the starts.
@@ -474,14 +471,6 @@ class PartAlignedEstimator:
         pose[2] = self._goal[0][2] + self._height
         return pose
 
-    def _arm_scale(self):
-        """The scale of the warp from the goal image to this frame at the arm's standoff (as
-        :func:`warp_from_motion` has it), or None where the arm's height is unknown."""
-        if self._height is None:
-            return None
-        depth = self._goal[0][2]
-        return depth / (depth + self._height)
-
     def _height_agrees(self, motion):
         """Whether a registration's ``motion`` changes the standoff as the arm did (within
         ``max_height_error``; True where the arm's height is unknown)."""
@@ -657,23 +646,16 @@ class PartAlignedEstimator:
         ``check``, the one with the most): (warp, inliers, rms px, its outline fits or None),
         or None."""
         goal_pose, points, normals, k = self._goal
-        scale = self._arm_scale()
         found = []
         for warp, pyramid, settle, cnn_motion in tries:
             result = register(points, normals, pyramid, warp, *settle)
             if result is None:
                 continue
             motion = motion_from_warp(result[0], goal_pose[2], k['fx'])
-            if not (self._height_agrees(motion) and (cnn_motion is None
-                                                     or self._agrees(motion, cnn_motion))):
-                continue
-            if scale is not None:   # (x, y and Rz again at the arm's standoff, which goes out)
-                result = register(points, normals, [pyramid[-1][:4] + (REFINE_RADII,)],
-                                  result[0], *settle, scale=scale)
-                if result is None:
-                    continue
-            unbound = cnn_motion is None and check is not None    # (not a tracked frame)
-            found.append((result + (None,), unbound))
+            if self._height_agrees(motion) and (cnn_motion is None
+                                                or self._agrees(motion, cnn_motion)):
+                unbound = cnn_motion is None and check is not None    # (not a tracked frame)
+                found.append((result + (None,), unbound))
         found.sort(key=lambda entry: -entry[0][1])
         if check is not None:
             image, level = check
