@@ -11,6 +11,7 @@ import pytest
 from cnn_ibvs_ros.learning.checkpoint import DEFAULT_MODEL_PATH
 from cnn_ibvs_ros.tools.processes import dds_environment
 
+RESTART_STALL = 'waiting for estimates after restarting'   # (faults' error where no data came)
 SCENARIOS = ('garbage', 'bad-commands', 'kill-estimator', 'kill-controller', 'restart-sim',
              'clock-stop')
 
@@ -26,6 +27,14 @@ def report():
            str(model), '--scenarios', *SCENARIOS]
     env = dds_environment(dict(os.environ, MUJOCO_GL=os.environ.get('MUJOCO_GL', 'egl')))
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
+    if result.returncode and RESTART_STALL in result.stdout:
+        # Fast DDS 2.14 (the wheels') can fail to reclaim a SIGKILLed participant's shared-memory
+        # port, and the restarted node then never talks (eProsima/Fast-DDS#5053; once in CI,
+        # twenty-seventh round): the whole run once more, in the next domain.  Any other
+        # failure, or that one twice, fails the tests.
+        domain = int(env.get('ROS_DOMAIN_ID', '0'))
+        env['ROS_DOMAIN_ID'] = str(domain % 101 + 1)
+        result = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return json.loads(result.stdout.splitlines()[-1])
 
