@@ -166,8 +166,8 @@ def test_outline_contrast_is_the_parts_step_across_its_outline(renders):
     dim = np.clip(mean + 0.1 * (goal_img - mean), 0, 255).round().astype(np.uint8)
     assert outline_contrast(dim, goal_true, k) == pytest.approx(0.1 * full, abs=1.0)
     assert outline_contrast(np.full_like(goal_img, 128), goal_true, k) == 0.0
-    # Sensor noise (std 8) adds little: the colours are blurred first (unblurred, it read
-    # 9.6 on a flat frame, and more than 10 for this part of 4).
+    # Sensor noise (std 8) adds little: the colours are blurred first (3.8 and 8.1 here;
+    # unblurred, the same frames read 9.2 and 12.4).
     rng = np.random.default_rng(0)
     flat = add_camera_noise(np.full_like(goal_img, 128), rng, 8.0)
     assert outline_contrast(flat, goal_true, k) < 0.5 * LOW_CONTRAST

@@ -700,10 +700,17 @@ class PartAlignedEstimator:
         centre = np.array([k['cx'], k['cy']])
         points = np.vstack(point_sets) + centre
         margin = max(margin, max(f * max(r) for f, r in levels) + 4)
-        h, w = image.shape[:2]
-        lo = np.clip(np.floor(points.min(axis=0) - margin), 0, [w - 1, h - 1]).astype(int)
-        hi = np.clip(np.ceil(points.max(axis=0) + margin), lo + 1, [w, h]).astype(int)
+        lo, hi = _box_around(points, margin, image.shape)
         return gradient_pyramid(image[lo[1]:hi[1], lo[0]:hi[0]], lo - centre, levels)
+
+
+def _box_around(points, margin, shape):
+    """(lo, hi) int px corners (x, y) of the box around image ``points`` plus ``margin``,
+    clipped to an image of ``shape`` and never empty."""
+    h, w = shape[:2]
+    lo = np.clip(np.floor(points.min(axis=0) - margin), 0, [w - 1, h - 1]).astype(int)
+    hi = np.clip(np.ceil(points.max(axis=0) + margin), lo + 1, [w, h]).astype(int)
+    return lo, hi
 
 
 # How far inside and outside the outline (px) outline_contrast samples its two sides, and the
@@ -725,10 +732,8 @@ def outline_contrast(image, pose, intrinsics):
         k = scale_intrinsics(k, image.shape[1], image.shape[0])
     points, normals = PartAlignedEstimator._outline(pose, k, CHECK_EVERY)
     points = points + np.array([k['cx'], k['cy']])
-    h, w = image.shape[:2]
-    margin = CONTRAST_SIDE_PX + 4.0 * CONTRAST_BLUR_SIGMA + 2.0     # (the blur's support)
-    lo = np.clip(np.floor(points.min(axis=0) - margin), 0, [w - 1, h - 1]).astype(int)
-    hi = np.clip(np.ceil(points.max(axis=0) + margin), lo + 1, [w, h]).astype(int)
+    lo, hi = _box_around(points, CONTRAST_SIDE_PX + 4.0 * CONTRAST_BLUR_SIGMA + 2.0,   # (blur)
+                         image.shape)
     colours = cv2.GaussianBlur(np.asarray(image)[lo[1]:hi[1], lo[0]:hi[0], :3].astype(np.float32),
                                (0, 0), CONTRAST_BLUR_SIGMA)
     points = points - lo
