@@ -27,7 +27,9 @@
                             # fit 0.15 more; 0 = no check (docs/learning.md)
     max_height_error: 0.005 # method cnn_aligned: z is the arm's height change since the goal image
                             # (joint_states + robot_description), and the images must agree with it
-                            # within this (m); the part rests on the platform it was taught on;
+                            # within this (m; 0.2 of the distance aside from the goal's view more for
+                            # a registration that fits the outline as one not bound to the network);
+                            # the part rests on the platform it was taught on;
                             # 0 = not used (z from the images alone)
     min_goal_contrast: 10.0 # method cnn_aligned: warn (log, ~/capture_goal's reply, diagnostics) when the
                             # part's outline stands out from its surroundings in the goal image by less

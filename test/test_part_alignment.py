@@ -132,6 +132,41 @@ def test_the_arms_height_decides_z(renders):
     assert not estimate.valid and "off the arm's" in estimate.reason, estimate.reason
 
 
+def test_the_images_may_disagree_with_the_arms_height_more_the_further_aside(renders,
+                                                                           monkeypatch):
+    """max_height_error grows by HEIGHT_ERROR_GROWTH of the camera's distance aside from the
+    goal's view for an acquired registration checked as one not bound to the CNN: with the arm
+    7 mm off the images' standoff, a view 2.5 mm aside is refused (5.5 mm allowed) and one
+    25 mm aside counts (10 mm), its z the arm's, x and y the images'; with the unbound check
+    made impossible (101 % of the outline) it is refused, while where the arm agrees it counts."""
+    from cnn_ibvs_ros.simulation.sim import MH5Sim, pose_from_part_relative
+    (goal_img, near_img), (goal_true, near_true) = renders
+    sim = MH5Sim()
+    try:
+        sim.place(pose_from_part_relative(compose_motion(goal_true, [0.02, -0.015, 0.01, 0.1]),
+                                          sim.part_pose(), sim.block_top_z))
+        far_img, far_true = sim.render().copy(), sim.part_relative_camera_pose()
+    finally:
+        sim.close()
+    assert part_alignment.HEIGHT_ERROR_GROWTH == pytest.approx(0.2)
+    cnn = StubCNN()
+    cnn.poses = [(goal_true, True), (near_true, True)] + [(far_true, True)] * 3
+    estimator = PartAlignedEstimator(cnn)
+    goal = estimator.estimate_goal(goal_img)
+    for image, truth, counts in ((near_img, near_true, False), (far_img, far_true, True)):
+        estimator._track = None
+        change = truth[2] - goal_true[2] + 0.007
+        estimate = estimator.estimate(image, change)
+        assert estimator.last_stats['aligned'] == counts, estimator.last_stats
+        assert estimate.pose[2] == pytest.approx(goal.pose[2] + change, abs=1e-12)
+    assert np.all(np.abs(_motion_error(estimate, goal, far_true, goal_true)[:2]) < 0.5e-3)
+    monkeypatch.setattr(part_alignment, 'UNBOUND_MARGIN', 0.36)     # (101 % of the outline)
+    for extra, counts in ((0.007, False), (0.0, True)):
+        estimator._track = None
+        estimator.estimate(far_img, far_true[2] - goal_true[2] + extra)
+        assert estimator.last_stats['aligned'] == counts, (extra, estimator.last_stats)
+
+
 def test_the_goal_is_refined_by_the_part_outline(renders):
     """The CNN's goal pose, typically wrong by mm, comes back fitted to the part's outline."""
     (goal_img, _), (goal_true, _) = renders

@@ -65,7 +65,9 @@ the change of the standoff), z is known, the axis the images see worst: every va
 z is the arm's (the goal's plus the change), and the images must agree with it.  A
 registration whose z differs from it by more than ``max_height_error`` does not count, tracked
 or acquired: a false lock a few per cent off in scale, which the outline check hardly sees,
-never forms.  The coarse stage's z is replaced by the arm's before the searches start from it,
+never forms.  Far aside from the goal's view the part's side faces and steps bias the images'
+scale, so an acquired registration may differ by :data:`HEIGHT_ERROR_GROWTH` of that distance
+more, if it passes the outline check as one not bound to the CNN.  The coarse stage's z is replaced by the arm's before the searches start from it,
 and a coarse estimate further off the arm's than :data:`COARSE_HEIGHT_SIGMAS` of its own z
 variance goes out invalid: it has not seen the part (under a new light the coarse stages can be
 confidently centimetres off in z, x, y and heading at once).
@@ -114,13 +116,22 @@ _OUTLINE_POINTS, _OUTLINE_NORMALS = _sample_outline(PART_OUTLINE, PART_OUTLINE_H
 # may fit better than the estimate's.
 CHECK_EVERY, TURNED_MARGIN = 3, 0.05
 # How much more of the outline must fit (above min_pose_outline) where a registration is not
-# bound to the CNN (the searches where the part was last seen and the wide one): along
+# bound to the CNN (the searches where the part was last seen and the wide one; one that only
+# HEIGHT_ERROR_GROWTH lets agree with the arm's height is checked so too): along
 # approaches under new lights (seed 17, 50 + 50), 4 of 230 right acquisitions (3 mm / 3 deg)
 # fitted less than 0.8, and 9 of the 12 wrong ones (most 5-10 mm off in z) 0.67-0.78.
 UNBOUND_MARGIN = 0.15
 # A coarse estimate further off the arm's height than this many sigmas of its own z variance is
 # invalid (the crop stage: sigma 5 mm, 30 mm; its z errors on evaluate's renders: p95 14 mm).
 COARSE_HEIGHT_SIGMAS = 6.0
+# An acquired registration may differ from the arm's standoff by more than max_height_error,
+# by this much more per m of the camera's distance aside from the goal's view, if it passes the
+# outline check as one not bound to the CNN: seen from 20-35 mm aside under a new light, the
+# part's side faces and steps biased the registration's scale by 5-9 mm at 0.3 m (its x, y and
+# Rz within 1.7 mm and 0.7 deg, 91-96 % of the outline on an edge); at the goal's view a false
+# lock (most 5-10 mm off in z) is refused as before, and false locks a quarter turn off in a dim
+# part (67-73 %) fail the stricter check.
+HEIGHT_ERROR_GROWTH = 0.2
 # Expected error of an aligned estimate (m, m, m, rad): its published variances.
 ALIGNED_SIGMA = np.array([0.3e-3, 0.3e-3, 1.0e-3, math.radians(0.2)])
 # Largest drop of the inlier fraction from the last acquisition that a tracked frame may show
@@ -226,7 +237,8 @@ class PartAlignedEstimator:
         hardly sees).
     max_height_error: largest difference (m) between a registration's change of standoff
         since the goal and the arm's ``height_change`` given to :meth:`estimate` that counts
-        (0 = the arm's height is not used).
+        (an acquired one checked as not bound to the CNN: :data:`HEIGHT_ERROR_GROWTH` of the
+        distance aside from the goal's view more; 0 = the arm's height is not used).
     Every other attribute (``device``, ``input_size``, ``min_confidence``...) is the CNN's.
     """
 
@@ -471,10 +483,14 @@ class PartAlignedEstimator:
         pose[2] = self._goal[0][2] + self._height
         return pose
 
-    def _height_agrees(self, motion):
-        """Whether a registration's ``motion`` changes the standoff as the arm did (within
-        ``max_height_error``; True where the arm's height is unknown)."""
-        return self._height is None or abs(motion[2] - self._height) <= self.max_height_error
+    def _height_agrees(self, motion, aside=False):
+        """Whether a registration's ``motion`` changes the standoff as the arm did: within
+        ``max_height_error``, plus :data:`HEIGHT_ERROR_GROWTH` of the camera's distance aside
+        from the goal's view (the motion's x, y) where ``aside``; True where the arm's height
+        is unknown."""
+        growth = HEIGHT_ERROR_GROWTH * math.hypot(motion[0], motion[1]) if aside else 0.0
+        return self._height is None or abs(motion[2] - self._height) <= (
+            self.max_height_error + growth)
 
     def _helper(self):
         if self._pool is None:
@@ -652,9 +668,12 @@ class PartAlignedEstimator:
             if result is None:
                 continue
             motion = motion_from_warp(result[0], goal_pose[2], k['fx'])
-            if self._height_agrees(motion) and (cnn_motion is None
-                                                or self._agrees(motion, cnn_motion)):
-                unbound = cnn_motion is None and check is not None    # (not a tracked frame)
+            agrees = self._height_agrees(motion)
+            aside = not agrees and check is not None and self._height_agrees(motion, aside=True)
+            if (agrees or aside) and (cnn_motion is None or self._agrees(motion, cnn_motion)):
+                # (checked as one not bound to the CNN where only the bound aside admits it;
+                # a tracked frame is not checked here: its scale must agree)
+                unbound = check is not None and (cnn_motion is None or aside)
                 found.append((result + (None,), unbound))
         found.sort(key=lambda entry: -entry[0][1])
         if check is not None:
