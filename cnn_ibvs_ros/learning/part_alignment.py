@@ -65,8 +65,8 @@ the change of the standoff), z is known, the axis the images see worst: every va
 z is the arm's (the goal's plus the change), and the images must agree with it.  A
 registration whose z differs from it by more than ``max_height_error`` does not count, tracked
 or acquired: a false lock a few per cent off in scale, which the outline check hardly sees,
-never forms.  Far aside from the goal's view the part's side faces and steps bias the images'
-scale, so an acquired registration may differ by :data:`HEIGHT_ERROR_GROWTH` of that distance
+never forms.  Far aside from the goal's view what the goal image did not show (side faces,
+steps, shadows) biases the images' scale, so an acquired registration may differ by :data:`HEIGHT_ERROR_GROWTH` of that distance
 more, if it passes the outline check as one not bound to the CNN.  The coarse stage's z is
 replaced by the arm's before the searches start from it, and a coarse estimate further off the
 arm's than :data:`COARSE_HEIGHT_SIGMAS` of its own z variance goes out invalid: it has not seen
@@ -127,9 +127,9 @@ UNBOUND_MARGIN = 0.15
 COARSE_HEIGHT_SIGMAS = 6.0
 # An acquired registration may differ from the arm's standoff by more than max_height_error,
 # by this much more per m of the camera's distance aside from the goal's view, if it passes the
-# outline check as one not bound to the CNN: seen from 20-35 mm aside under a new light, the
-# part's side faces and steps biased the registration's scale by 5-9 mm at 0.3 m (its x, y and
-# Rz within 1.7 mm and 0.7 deg, 91-96 % of the outline on an edge); at the goal's view a false
+# outline check as one not bound to the CNN: seen from 20-37 mm aside under a new light, what
+# the goal image did not show (side faces, steps, shadows) biased the registration's scale by
+# 5-9 mm at 0.3 m (its x, y and Rz within 1.7 mm and 0.7 deg); at the goal's view a false
 # lock (most 5-10 mm off in z) is refused as before, and false locks a quarter turn off in a dim
 # part (67-73 %) fail the stricter check.
 HEIGHT_ERROR_GROWTH = 0.2
