@@ -131,7 +131,7 @@ COARSE_HEIGHT_SIGMAS = 6.0
 # the goal image did not show (side faces, steps, shadows) biased the registration's scale by
 # 5-9 mm at 0.3 m (its x, y and Rz within 1.7 mm and 0.7 deg); at the goal's view a false
 # lock (most 5-10 mm off in z) is refused as before, and false locks a quarter turn off in a dim
-# part (67-73 %) fail the stricter check.
+# part (66-77 %) fail the stricter check.
 HEIGHT_ERROR_GROWTH = 0.2
 # Expected error of an aligned estimate (m, m, m, rad): its published variances.
 ALIGNED_SIGMA = np.array([0.3e-3, 0.3e-3, 1.0e-3, math.radians(0.2)])
