@@ -66,12 +66,12 @@ z is the arm's (the goal's plus the change), and the images must agree with it. 
 registration whose z differs from it by more than ``max_height_error`` does not count, tracked
 or acquired: a false lock a few per cent off in scale, which the outline check hardly sees,
 never forms.  Far aside from the goal's view what the goal image did not show (side faces,
-steps, shadows) biases the images' scale, so an acquired registration may differ by :data:`HEIGHT_ERROR_GROWTH` of that distance
-more, if it passes the outline check as one not bound to the CNN.  The coarse stage's z is
-replaced by the arm's before the searches start from it, and a coarse estimate further off the
-arm's than :data:`COARSE_HEIGHT_SIGMAS` of its own z variance goes out invalid: it has not seen
-the part (under a new light the coarse stages can be confidently centimetres off in z, x, y and
-heading at once).
+steps, shadows) biases the images' scale, so an acquired registration may differ by
+:data:`HEIGHT_ERROR_GROWTH` of that distance more, if it passes the outline check as one not
+bound to the CNN.  The coarse stage's z is replaced by the arm's before the searches start
+from it, and a coarse estimate further off the arm's than :data:`COARSE_HEIGHT_SIGMAS` of its
+own z variance goes out invalid: it has not seen the part (under a new light the coarse stages
+can be confidently centimetres off in z, x, y and heading at once).
 """
 import dataclasses
 import math
