@@ -31,6 +31,10 @@
                             # a registration that fits the outline as one not bound to the network);
                             # the part rests on the platform it was taught on;
                             # 0 = not used (z from the images alone)
+    max_part_shift: 0.003   # method cnn_aligned: a tracked frame whose estimate puts the part's outline
+                            # further than this (m) from where the lock's acquisition put it in the
+                            # arm's base (joint_states + robot_description) has slid: it is acquired
+                            # afresh (the part lies still while the arm servos); 0 = no check
     min_goal_contrast: 10.0 # method cnn_aligned: warn (log, ~/capture_goal's reply, diagnostics) when the
                             # part's outline stands out from its surroundings in the goal image by less
                             # than this (grey levels); 0 = no warning (docs/integration.md)

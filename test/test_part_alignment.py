@@ -11,9 +11,9 @@ from cnn_ibvs_ros.learning import part_alignment
 from cnn_ibvs_ros.learning.geometric_augment import project_part_corners
 from cnn_ibvs_ros.learning.part_alignment import (ALIGNED_SIGMA, LOW_CONTRAST, PartAlignedEstimator,
                                                   compose_motion, motion_from_warp,
-                                                  outline_contrast, part_turned, relative_motion,
-                                                  warp_from_motion)
-from cnn_ibvs_ros.simulation.sim import add_camera_noise
+                                                  outline_contrast, outline_shift, part_place,
+                                                  part_turned, relative_motion, warp_from_motion)
+from cnn_ibvs_ros.simulation.sim import PART_OUTLINE, add_camera_noise
 
 GOAL = np.array([0.004, -0.006, 0.30, 0.3])      # camera in the part frame (m, rad)
 
@@ -130,6 +130,53 @@ def test_the_arms_height_decides_z(renders):
     estimator.max_height_error, estimator._track = 0.005, None
     estimate = estimator.estimate(cur_img, true_change)
     assert not estimate.valid and "off the arm's" in estimate.reason, estimate.reason
+
+
+PLACE = np.array([0.45, -0.12, 2.5])      # where the part lies in the arm's base (x, y, yaw)
+
+
+def _in_base(camera_in_part, place=PLACE):
+    """The camera's 4-DOF pose in the arm's base, for a part at ``place``."""
+    c, s = math.cos(place[2]), math.sin(place[2])
+    x, y = place[:2] + np.array([[c, -s], [s, c]]) @ np.asarray(camera_in_part[:2])
+    return np.array([x, y, 0.062 + camera_in_part[2], wrap_angle(place[2] + camera_in_part[3])])
+
+
+def test_the_parts_place_in_the_base_and_how_far_its_outline_moves():
+    for camera in motions(5, seed=4) + GOAL:
+        np.testing.assert_allclose(part_place(_in_base(camera), camera), PLACE, atol=1e-12)
+    assert outline_shift(PLACE, PLACE + [0.003, -0.004, 0.0]) == pytest.approx(0.005)
+    turn = math.radians(1.0)         # about the part's origin: its furthest corner moves most
+    radius = np.max(np.linalg.norm(PART_OUTLINE, axis=1))
+    assert outline_shift(PLACE, PLACE + [0, 0, turn]) == pytest.approx(2 * radius * math.sin(turn / 2))
+
+
+@pytest.mark.parametrize('max_part_shift', [0.003, 0.0], ids=['checked', 'off'])
+def test_a_tracked_frame_that_moves_the_part_in_the_base_is_acquired_afresh(renders,
+                                                                         max_part_shift):
+    """The part lies still: a tracked registration that puts it 5 mm from where the lock's
+    acquisition put it in the arm's base has slid, and the frame is acquired afresh."""
+    (goal_img, cur_img), (goal_true, cur_true) = renders
+    cnn = StubCNN()
+    cnn.poses = [(goal_true, True)] + [(cur_true, True)] * 5
+    estimator = PartAlignedEstimator(cnn, max_part_shift=max_part_shift)
+    estimator.estimate_goal(goal_img)
+    arm = _in_base(cur_true)
+    assert estimator.estimate(cur_img, arm_pose=arm).valid
+    assert estimator.last_stats['aligned'] and not estimator.last_stats.get('tracked')
+    estimate = estimator.estimate(cur_img, arm_pose=arm)         # the part where it was
+    assert estimate.valid and estimator.last_stats['tracked']
+    assert estimator.last_stats.get('part_shift', 0.0) < 0.5e-3
+    moved = arm + [0.005, 0.0, 0.0, 0.0]     # the arm moved 5 mm, the image did not: slid
+    estimate = estimator.estimate(cur_img, arm_pose=moved)
+    assert estimate.valid and estimator.last_stats['aligned']
+    assert estimator.last_stats['tracked'] == (not max_part_shift)
+    if max_part_shift:
+        assert estimator.last_stats['part_shift'] == pytest.approx(0.005, abs=0.5e-3)
+        estimate = estimator.estimate(cur_img, arm_pose=moved)   # the new acquisition's place
+        assert estimate.valid and estimator.last_stats['tracked']
+    with pytest.raises(ValueError):
+        PartAlignedEstimator(cnn, max_part_shift=-0.001)
 
 
 def test_the_images_may_disagree_with_the_arms_height_more_the_further_aside(renders,

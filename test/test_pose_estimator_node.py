@@ -561,26 +561,28 @@ def test_a_goal_the_part_barely_stands_out_in_is_taken_with_a_warning(make_harne
         make_harness(model=sure_model_path, method='cnn_aligned', min_goal_contrast=float('nan'))
 
 
-def test_cnn_aligned_gets_the_arms_height_change_at_each_frames_stamp(make_harness,
-                                                                      sure_model_path):
-    """robot_description + joint_states -> the camera's height; the goal image's stamp and
-    each frame's give the change the fine stage checks z against (diagnostics show it)."""
+def test_cnn_aligned_gets_the_arms_pose_at_each_frames_stamp(make_harness, sure_model_path):
+    """robot_description + joint_states -> the camera's pose in the arm's base at each frame's
+    stamp (the part-shift check), and its height change since the goal image's stamp (z;
+    diagnostics show it)."""
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
+    from cnn_ibvs_ros.core.pose import pose4_from_site
     from cnn_ibvs_ros.simulation.urdf_kinematics import UrdfModel, urdf_path
     urdf = urdf_path().read_text()
     model = UrdfModel(urdf)
     h = make_harness(model=sure_model_path, method='cnn_aligned')
     fine = h.node._estimators['cnn_aligned']
-    seen, estimate = [], fine.estimate
-    fine.estimate = lambda image, change=None: seen.append(change) or estimate(image, change)
+    seen, arms, estimate = [], [], fine.estimate
+    fine.estimate = lambda image, change=None, arm=None: (
+        seen.append(change) or arms.append(arm) or estimate(image, change, arm))
     statuses = []
     h.tester.create_subscription(
         DiagnosticArray, '/diagnostics',
         lambda m: statuses.extend(s for s in m.status if s.name.endswith(': estimator')), 10)
     h.estimate_for(rgb_to_image_msg(GOAL, stamp(1)))
-    assert seen[-1] is None                        # no robot_description, no joint_states yet
+    assert seen[-1] is None and arms[-1] is None   # no robot_description, no joint_states yet
     h.tester.create_publisher(String, 'robot_description', LATCHED_QOS).publish(String(data=urdf))
     joints = h.tester.create_publisher(JointState, 'joint_states', 10)
     names = list(model.moving_joints)
@@ -588,8 +590,9 @@ def test_cnn_aligned_gets_the_arms_height_change_at_each_frames_stamp(make_harne
     def arm(q2):          # joint 2 (the shoulder) at q2, the others at 0
         return {name: (q2 if i == 1 else 0.0) for i, name in enumerate(names)}
 
-    def height(q2):
-        return model.link_pose('camera_optical_frame', arm(q2))[2, 3]
+    def camera(q2):
+        pose = model.link_pose('camera_optical_frame', arm(q2))
+        return pose4_from_site(pose[:3, 3], pose[:3, :3])
 
     def send_joints(t, q2):
         msg = JointState(name=names, position=list(arm(q2).values()))
@@ -597,30 +600,39 @@ def test_cnn_aligned_gets_the_arms_height_change_at_each_frames_stamp(make_harne
         joints.publish(msg)
     for t in (0.95, 1.05):    # the goal frame's stamp (1 s + 500 ns) lies between these
         send_joints(t, 0.0)
-    assert h.spin_until(lambda: len(h.node._heights) == 2)
+    assert h.spin_until(lambda: len(h.node._arm_poses) == 2)
     assert h.trigger('capture_goal').success
     for t in (3.95, 4.05):
         send_joints(t, 0.2)
-    assert h.spin_until(lambda: h.node._heights.at(4.0) is not None)
+    assert h.spin_until(lambda: h.node._arm_poses.at(4.0) is not None)
     seen.clear()
     h.estimate_for(rgb_to_image_msg(CURRENT, stamp(4)))
-    assert seen[-1] == pytest.approx(height(0.2) - height(0.0), abs=1e-6)
+    assert seen[-1] == pytest.approx(camera(0.2)[2] - camera(0.0)[2], abs=1e-6)
     assert abs(seen[-1]) > 0.01
+    np.testing.assert_allclose(arms[-1], camera(0.2), atol=1e-6)
+    assert np.linalg.norm(camera(0.2)[:2] - camera(0.0)[:2]) > 0.01
 
     def shown():
         return statuses and dict((v.key, v.value) for v in statuses[-1].values)[
             'arm height'].endswith('mm since the goal')
     assert h.spin_until(shown, timeout=5.0)
     h.estimate_for(rgb_to_image_msg(CURRENT, stamp(9)))     # 5 s past the last joint state
-    assert seen[-1] is None
-    before = len(h.node._heights)
+    assert seen[-1] is None and arms[-1] is None
+    before = len(h.node._arm_poses)
     partial = JointState(name=names[:-1], position=[0.0] * (len(names) - 1))
     partial.header.stamp = Time(sec=4, nanosec=100_000_000)
     joints.publish(partial)                                  # joint 6 missing: not taken,
     send_joints(4.2, 0.2)                                    # the next one is
-    assert h.spin_until(lambda: h.node._heights.newest == pytest.approx(4.2))
-    assert len(h.node._heights) == before + 1
+    assert h.spin_until(lambda: h.node._arm_poses.newest == pytest.approx(4.2))
+    assert len(h.node._arm_poses) == before + 1
     h.goal_image.publish(rgb_to_image_msg(GOAL, stamp(4)))   # a goal the arm's pose is not
     assert h.spin_until(lambda: h.node._goal_height is None)     # known for: no height
+    for t in (5.95, 6.05):
+        send_joints(t, 0.2)
+    assert h.spin_until(lambda: h.node._arm_poses.newest == pytest.approx(6.05))
+    h.estimate_for(rgb_to_image_msg(CURRENT, stamp(6)))     # the arm's pose is still known
+    assert seen[-1] is None and arms[-1] == pytest.approx(camera(0.2), abs=1e-6)
     assert not h.set_param('max_height_error', 0.5).successful
     assert h.set_param('max_height_error', 0.0).successful and fine.max_height_error == 0.0
+    assert not h.set_param('max_part_shift', -0.001).successful
+    assert h.set_param('max_part_shift', 0.0).successful and fine.max_part_shift == 0.0

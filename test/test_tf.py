@@ -12,7 +12,8 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from cnn_ibvs_ros.simulation.kinematics import JOINT_NAMES, pose4_from_site
+from cnn_ibvs_ros.core.pose import pose4_from_site
+from cnn_ibvs_ros.simulation.kinematics import JOINT_NAMES
 from cnn_ibvs_ros.simulation.tf_frames import PART_TRUTH_FRAME, RobotTransforms, part_transform
 from cnn_ibvs_ros.simulation.urdf_kinematics import UrdfModel, homogeneous, quaternion_to_matrix
 

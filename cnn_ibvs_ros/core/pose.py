@@ -13,6 +13,14 @@ DISPLAY_UNITS = ('mm', 'mm', 'mm', 'deg')
 DISPLAY_SCALE = np.array([1e3, 1e3, 1e3, 180.0 / np.pi])
 
 
+def pose4_from_site(pos, xmat):
+    """(x, y, z, Rz) of a camera's optical frame (REP 103: z forward, y down in the image) given
+    its position and 3x3 rotation (flattened ok): Rz is the heading of the image's "up" (-y)."""
+    rot = np.asarray(xmat, dtype=float).reshape(3, 3)
+    up = -rot[:, 1]
+    return np.array([pos[0], pos[1], pos[2], np.arctan2(up[1], up[0])])
+
+
 def wrap_angle(angle):
     """Wrap an angle (scalar or array, radians) to (-pi, pi]."""
     wrapped = np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)

@@ -72,6 +72,12 @@ bound to the CNN.  The coarse stage's z is replaced by the arm's before the sear
 from it, and a coarse estimate further off the arm's than :data:`COARSE_HEIGHT_SIGMAS` of its
 own z variance goes out invalid: it has not seen the part (under a new light the coarse stages
 can be confidently centimetres off in z, x, y and heading at once).
+
+The part lies still: given the camera's pose in the arm's base (``arm_pose``, the arm's
+kinematics), each acquisition tells where the part lies in the base (:func:`part_place`), and a
+tracked frame whose registration puts the part's outline further than ``max_part_shift`` from
+there (:func:`outline_shift`) has slid along an edge of the part or the platform: it does not
+count, and the frame is acquired afresh.  (A lock acquired wrong slides undetected.)
 """
 import dataclasses
 import math
@@ -180,6 +186,21 @@ def compose_motion(goal_pose, motion):
     return np.array([xy[0], xy[1], goal_pose[2] + motion[2], wrap_angle(goal_pose[3] + motion[3])])
 
 
+def part_place(camera_in_base, camera_in_part):
+    """Where the part lies in the arm's base, (x, y, yaw), given the camera's 4-DOF pose in
+    the base (the arm's kinematics) and in the part's frame (an estimate)."""
+    yaw = wrap_angle(camera_in_base[3] - camera_in_part[3])
+    xy = np.asarray(camera_in_base[:2], float) - _rotation(yaw) @ np.asarray(camera_in_part[:2])
+    return np.array([xy[0], xy[1], yaw])
+
+
+def outline_shift(place, other):
+    """The furthest (m) any point of the part's outline lies from itself between two of its
+    places (:func:`part_place`)."""
+    moved = [PART_OUTLINE @ _rotation(p[2]).T + p[:2] for p in (place, other)]
+    return float(np.max(np.linalg.norm(moved[1] - moved[0], axis=1)))
+
+
 def _project(h, depth, f):      # heading-frame offsets (N, 2) at ``depth`` -> centred pixels
     return f / depth * np.stack([-h[:, 1], -h[:, 0]], axis=1)
 
@@ -240,12 +261,17 @@ class PartAlignedEstimator:
         since the goal and the arm's ``height_change`` given to :meth:`estimate` that counts
         (an acquired one checked as not bound to the CNN: :data:`HEIGHT_ERROR_GROWTH` of the
         distance aside from the goal's view more; 0 = the arm's height is not used).
+    max_part_shift: largest displacement (m) of the part's outline in the arm's base, between
+        a lock's acquisition and a tracked frame given ``arm_pose``, that still counts as
+        tracking (0 = off; the good tracked frames of seed 33's combined trial 23 moved it
+        0.05-1.3 mm).
     Every other attribute (``device``, ``input_size``, ``min_confidence``...) is the CNN's.
     """
 
     def __init__(self, cnn, intrinsics=None, min_inliers=0.5, min_outline_inliers=0.9,
                  max_correction=(0.02, 0.02, 0.06, math.radians(15.0)), pad_px=3,
-                 min_points=30, min_pose_outline=0.65, max_height_error=0.005):
+                 min_points=30, min_pose_outline=0.65, max_height_error=0.005,
+                 max_part_shift=0.003):
         if cnn.reference_frame != PART_FRAME:
             raise ValueError(f"part alignment needs a part-relative model (frame '{PART_FRAME}'),"
                              f" got frame '{cnn.reference_frame}'")
@@ -254,8 +280,10 @@ class PartAlignedEstimator:
                 raise ValueError(f'{name} must be in (0, 1), got {value}')
         if not 0.0 <= min_pose_outline < 1.0:
             raise ValueError(f'min_pose_outline must be in [0, 1), got {min_pose_outline}')
-        if not (math.isfinite(max_height_error) and max_height_error >= 0.0):
-            raise ValueError(f'max_height_error must be >= 0 (m), got {max_height_error}')
+        for name, value in (('max_height_error', max_height_error),
+                            ('max_part_shift', max_part_shift)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f'{name} must be >= 0 (m), got {value}')
         self.cnn = cnn
         self.intrinsics = dict(intrinsics) if intrinsics is not None else default_intrinsics()
         self.min_inliers = float(min_inliers)
@@ -265,7 +293,10 @@ class PartAlignedEstimator:
         self.min_points = int(min_points)
         self.min_pose_outline = float(min_pose_outline)
         self.max_height_error = float(max_height_error)
+        self.max_part_shift = float(max_part_shift)
         self._height = None     # this frame's height change from the arm (m), None: unknown
+        self._arm = None        # this frame's camera pose in the arm's base, None: unknown
+        self._place = None      # the part's place in the base at the lock's acquisition
         self._goal = None       # (CNN goal pose, edge points and normals (centred px), intrinsics)
         self._track = None      # the last two accepted warps (centred px; the first may be None)
         self._acquired_inliers = 0.0    # the inlier fraction of the last acquisition
@@ -310,6 +341,7 @@ class PartAlignedEstimator:
         if not estimate.valid:
             return estimate
         self._goal = self._track = self._last_good = self._wide = self.goal_contrast = None
+        self._place = None
         k = self._camera(image.shape)
         # From the CNN's pose and from the part turned end for end (the CNN's flips): the
         # outline with more of its points on an edge (the chamfer corner and the step tell).
@@ -346,20 +378,29 @@ class PartAlignedEstimator:
             return None
         return compose_motion(pose, motion), outline @ warp[:, :2].T + warp[:, 2], fit[1]
 
-    def estimate(self, image, height_change=None):
+    def estimate(self, image, height_change=None, arm_pose=None):
         """The CNN's estimate, refined by alignment when one counts (``last_stats`` says),
         invalid where the part's outline does not fit the frame at its pose.
         ``height_change``: the camera's height now minus at the goal image (m), from the
         arm's kinematics, or None (unknown; also ignored with ``max_height_error`` 0 and
-        without a goal the fine stage took); given, a valid estimate's z is the arm's."""
+        without a goal the fine stage took); given, a valid estimate's z is the arm's.
+        ``arm_pose``: the camera's 4-DOF pose in the arm's base at this frame (x, y, z, Rz;
+        the arm's kinematics), or None (unknown; also ignored with ``max_part_shift`` 0);
+        given, a tracked frame that puts the part further than ``max_part_shift`` from where
+        the lock's acquisition put it in the base ends the lock and is acquired afresh."""
         t0 = time.perf_counter()
         self._height = (float(height_change) if height_change is not None
                         and self.max_height_error and self._goal is not None else None)
+        self._arm = (np.asarray(arm_pose, float) if arm_pose is not None
+                     and self.max_part_shift else None)
         estimate = self.checked(image, *self._estimate(image))
         if self._height is not None and estimate.valid:
             estimate = dataclasses.replace(estimate, pose=self._at_arm_z(estimate.pose))
         if self.last_stats['aligned']:          # (valid, aligned, checked)
             self._last_good, self._wide = self._track[1], None
+            if not self.last_stats.get('tracked'):     # (acquired: where the part lies)
+                self._place = (None if self._arm is None
+                               else part_place(self._arm, estimate.pose))
         self.last_stats['seconds'] = time.perf_counter() - t0
         return estimate
 
@@ -423,13 +464,15 @@ class PartAlignedEstimator:
             tracking = self._helper().submit(self._track_and_fit, image)
             check = near(image, predicted)
             best, pose, fits = tracking.result()
+            if best is not None and self._slid(pose):
+                best = None
             if best is not None:
                 stats.update(inliers=best[1], rms_px=best[2])
                 if not check.valid:
                     self._track = None
                     return check, None
                 self._track = (self._track[1], best[0])
-                stats['aligned'] = True
+                stats.update(aligned=True, tracked=True)
                 return (Estimate(pose, True, check.confidence, PART_FRAME, ALIGNED_SIGMA ** 2),
                         fits)
         estimate = self.cnn.estimate(image)
@@ -443,6 +486,10 @@ class PartAlignedEstimator:
         goal_pose, points, normals, k = self._goal
         if tracked and near is None:
             best = self._track_frame(image)
+            if best is not None and self._slid(compose_motion(
+                    goal_pose, motion_from_warp(best[0], goal_pose[2], k['fx']))):
+                best = None
+            stats['tracked'] = best is not None
         if best is None:
             best = self._acquire(image, estimate.pose)
             self._acquired_inliers = best[1] if best is not None else 0.0
@@ -460,6 +507,17 @@ class PartAlignedEstimator:
         motion = motion_from_warp(best[0], goal_pose[2], k['fx'])
         return Estimate(compose_motion(goal_pose, motion), True, estimate.confidence,
                         PART_FRAME, ALIGNED_SIGMA ** 2), best[3]
+
+    def _slid(self, pose):
+        """Whether a tracked frame's ``pose`` puts the part's outline further than
+        ``max_part_shift`` from where the lock's acquisition put it in the arm's base (the
+        part lies still while the arm servos: the lock slid along an edge); False where the
+        arm's pose is unknown at either."""
+        if self._arm is None or self._place is None:
+            return False
+        shift = outline_shift(self._place, part_place(self._arm, pose))
+        self.last_stats['part_shift'] = shift
+        return shift > self.max_part_shift
 
     def _at_arm_height(self, estimate):
         """(A valid coarse ``estimate`` with its z replaced by the arm's (the goal's plus the

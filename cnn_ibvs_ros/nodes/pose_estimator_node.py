@@ -11,22 +11,24 @@ estimate is invalid is refused.  ``~/clear_goal`` drops it and publishes an all-
 ``pose_estimate/goal`` (latched), which consumers read as "no goal"; so does every start-up, so
 a restarted estimator never leaves an old goal in force.
 
-The arm's height (method ``cnn_aligned``): from ``joint_states`` and ``robot_description``
-(the URDF, latched, as robot_state_publisher sends it) the node knows the height of
+The arm's pose (method ``cnn_aligned``): from ``joint_states`` and ``robot_description``
+(the URDF, latched, as robot_state_publisher sends it) the node knows the pose of
 ``camera_link`` in the arm's base at each joint state, and at a goal image's stamp; each frame
-gets the change since the goal at its own stamp: a valid estimate's z is the goal's plus that
-change, and the images must agree with it (``max_height_error``;
-:mod:`cnn_ibvs_ros.learning.part_alignment`).  The part must rest on
-the platform it was taught on.  Without either topic, or for a goal from the ``goal_image``
-topic or a file (only ``~/capture_goal``'s frame is known to show the arm at its stamp), the
-estimates go out as before and diagnostics say why the height is unknown.
+gets the camera's pose and its height change since the goal at its own stamp: a valid
+estimate's z is the goal's plus that change, and the images must agree with it
+(``max_height_error``); a tracked lock that moves the part in the arm's base further than
+``max_part_shift`` since it was acquired has slid and is acquired afresh
+(:mod:`cnn_ibvs_ros.learning.part_alignment`).  The part must rest still, on the platform it
+was taught on.  Without either topic, or for a goal from the ``goal_image`` topic or a file
+(only ``~/capture_goal``'s frame is known to show the arm at its stamp: no height change), the
+estimates go out as before and diagnostics say what is unknown.
 
 Threading: subscription callbacks only store the newest message; one worker thread decodes,
 runs torch and publishes (the fine stage registers a tracked frame on a helper thread of its own
 meanwhile, without torch).  OpenCV runs on its callers' threads (``opencv_threads`` 1): its own
 pool's threads would take the worker's real-time priority.  A frame arriving while the worker
 is busy replaces the pending one (counted as skipped).  Goal images are estimated on the same
-worker, with ``predict_one``.  With the arm's height in use, the worker waits up to
+worker, with ``predict_one``.  With the arm's pose in use, the worker waits up to
 ``JOINTS_WAIT_S`` (10 ms) for the joint states of a frame's stamp where none has come yet.
 """
 import math
@@ -54,10 +56,11 @@ from cnn_ibvs_ros.learning.crop_stage import load_crop_stage
 from cnn_ibvs_ros.learning.part_alignment import LOW_CONTRAST, PartAlignedEstimator
 from cnn_ibvs_ros.learning.part_gate import PartGatedEstimator
 from cnn_ibvs_ros.core.estimate import CAMERA_FRAME, PART_FRAME
+from cnn_ibvs_ros.core.pose import pose4_from_site
 from cnn_ibvs_ros.simulation.tf_frames import estimated_part_transform
 from cnn_ibvs_ros.simulation.urdf_kinematics import UrdfModel
 from cnn_ibvs_ros.core.frame_gaps import FrameGapDetector
-from cnn_ibvs_ros.core.height_history import HeightHistory
+from cnn_ibvs_ros.core.arm_pose_history import ArmPoseHistory
 from cnn_ibvs_ros.core.realtime import (DEFAULT_OPENCV_THREADS, DEFAULT_PRIORITY, MAX_PRIORITY,
                                         check_priority)
 from cnn_ibvs_ros.core.timing import StageTimes
@@ -74,7 +77,8 @@ GOAL_WAIT_S = 30.0
 DIAGNOSTICS_PERIOD = 1.0    # s of wall time, as diagnostic_updater          # how long ~/capture_goal waits for the goal's estimate
 WARN_THROTTLE_S = 5.0
 JOINTS_WAIT_S = 0.01        # s a frame waits for the joint states of its stamp
-MAX_HEIGHT_ERROR = 0.05     # m: the largest max_height_error (a false lock 7 % off at 0.3 m: 20 mm)
+MAX_ARM_TOLERANCE = 0.05    # m: the largest max_height_error and max_part_shift (a false
+                            # lock 7 % off at 0.3 m: 20 mm)
 
 IMAGE_QOS = QoSProfile(
     history=qos_profile_sensor_data.history, depth=1,
@@ -121,9 +125,10 @@ class PoseEstimatorNode(Node):
         min_pose_outline = self.get_parameter('min_pose_outline').value
         if not 0.0 <= min_pose_outline < 1.0:
             raise ValueError(f'parameter min_pose_outline={min_pose_outline}: must be in [0, 1)')
-        problem = _height_error_problem(self.get_parameter('max_height_error').value)
-        if problem:
-            raise ValueError(f'parameter {problem}')
+        for name in ('max_height_error', 'max_part_shift'):
+            problem = _tolerance_problem(name, self.get_parameter(name).value)
+            if problem:
+                raise ValueError(f'parameter {problem}')
         problem = _contrast_problem(self.get_parameter('min_goal_contrast').value)
         if problem:
             raise ValueError(f'parameter {problem}')
@@ -142,11 +147,12 @@ class PoseEstimatorNode(Node):
         self._gaps = FrameGapDetector()
         self._last_estimate = None   # the latest Estimate, for diagnostics
         self._last_outline = None    # cnn_aligned: its outline check's fraction on that frame
-        self._heights = HeightHistory()   # joint_states -> the camera's height in the arm's base
-        self._chain_joints = None    # robot_description: the joints camera_link's height needs
+        self._arm_poses = ArmPoseHistory()   # joint_states -> the camera's pose in the arm's base
+        self._chain_joints = None    # robot_description: the joints camera_link's pose needs
         self._goal_height = None     # the camera's height at the goal image, None: unknown
         self._goal_contrast = None   # cnn_aligned: the goal's outline_contrast, None: unknown
         self._last_height_change = None   # the latest frame's (diagnostics)
+        self._last_part_shift = None      # cnn_aligned: the latest tracked frame's (diagnostics)
         self._reported_missing = 0
         # The one thread that runs torch: it loads the model, then serves frames and goals.
         self._worker = ThreadPoolExecutor(
@@ -186,7 +192,8 @@ class PoseEstimatorNode(Node):
         if cnn.reference_frame == PART_FRAME:   # the fine stage needs the part's geometry
             self._estimators['cnn_aligned'] = PartAlignedEstimator(
                 coarse, min_pose_outline=min_pose_outline,
-                max_height_error=self.get_parameter('max_height_error').value)
+                max_height_error=self.get_parameter('max_height_error').value,
+                max_part_shift=self.get_parameter('max_part_shift').value)
         if method not in self._estimators:
             self._worker.shutdown()
             raise ValueError(f"parameter method='{method}' needs a part-relative model; "
@@ -264,7 +271,14 @@ class PoseEstimatorNode(Node):
             'plus that change, and a registration whose change of standoff differs from it by '
             "more than this (m) does not count (the part rests on the platform it was taught "
             "on); 0 = the arm's height is not used",
-            ParameterType.PARAMETER_DOUBLE, constraints=f'in [0, {MAX_HEIGHT_ERROR:g}] m'))
+            ParameterType.PARAMETER_DOUBLE, constraints=f'in [0, {MAX_ARM_TOLERANCE:g}] m'))
+        self.declare_parameter('max_part_shift', 0.003, desc(
+            "method cnn_aligned: where the arm's joint_states and robot_description give the "
+            "camera's pose, a tracked frame whose estimate puts the part's outline further than "
+            'this (m) from where the lock\'s acquisition put it in the arm\'s base is not '
+            'tracked but acquired afresh (the part lies still while the arm servos: the lock '
+            "slid along an edge); 0 = no check",
+            ParameterType.PARAMETER_DOUBLE, constraints=f'in [0, {MAX_ARM_TOLERANCE:g}] m'))
         self.declare_parameter('min_goal_contrast', LOW_CONTRAST, desc(
             "method cnn_aligned: warn (log, ~/capture_goal's reply, diagnostics) when the part's "
             'outline stands out from its surroundings in the goal image by less than this '
@@ -272,7 +286,8 @@ class PoseEstimatorNode(Node):
             'servo runs in light that dim missed a third of the time (docs/integration.md); '
             '0 = no warning', ParameterType.PARAMETER_DOUBLE, constraints='>= 0 grey levels'))
         self.declare_parameter('camera_link', CAMERA_FRAME, desc(
-            "the camera's link in robot_description, whose height max_height_error uses",
+            "the camera's link in robot_description, whose pose max_height_error and "
+            'max_part_shift use',
             string, read_only=True))
         self.declare_parameter('method', 'cnn', desc(
             'estimator: cnn (the network, part-relative), cnn_aligned (the network, refined by '
@@ -308,9 +323,10 @@ class PoseEstimatorNode(Node):
             if param.name == 'orb_goal_depth' and not 0.05 < param.value <= 2.0:
                 return SetParametersResult(
                     successful=False, reason='orb_goal_depth must be in (0.05, 2] m')
-            if param.name == 'max_height_error' and _height_error_problem(param.value):
+            if param.name in ('max_height_error', 'max_part_shift') and \
+                    _tolerance_problem(param.name, param.value):
                 return SetParametersResult(
-                    successful=False, reason=_height_error_problem(param.value))
+                    successful=False, reason=_tolerance_problem(param.name, param.value))
             if param.name == 'min_goal_contrast' and _contrast_problem(param.value):
                 return SetParametersResult(
                     successful=False, reason=_contrast_problem(param.value))
@@ -327,8 +343,9 @@ class PoseEstimatorNode(Node):
         for param in params:
             if param.name == 'orb_goal_depth':
                 self._worker.submit(self._estimators['orb'].set_goal_depth, param.value)
-            if param.name == 'max_height_error' and 'cnn_aligned' in self._estimators:
-                self._estimators['cnn_aligned'].max_height_error = param.value
+            if param.name in ('max_height_error', 'max_part_shift') and \
+                    'cnn_aligned' in self._estimators:
+                setattr(self._estimators['cnn_aligned'], param.name, param.value)
             if param.name == 'method' and self._estimators[param.value] is not self._estimator:
                 self._worker.submit(self._switch_method, param.value).result()
         if self._staged_goal is not None:
@@ -378,10 +395,11 @@ class PoseEstimatorNode(Node):
             return
         self._stages.mark('decode')
         aligned = self._estimator is self._estimators.get('cnn_aligned')
-        change = self._height_change(stamp_to_seconds(msg.header.stamp)) if aligned else None
+        change, arm = (self._arm_at(stamp_to_seconds(msg.header.stamp)) if aligned
+                       else (None, None))
         self._stages.mark('joints')
         try:
-            estimate = (self._estimator.estimate(image, change) if aligned
+            estimate = (self._estimator.estimate(image, change, arm) if aligned
                         else self._estimator.estimate(image))
         except Exception as exc:  # keep the worker alive whatever torch throws
             if self._throttle.ready('inference'):
@@ -392,6 +410,7 @@ class PoseEstimatorNode(Node):
         with self._lock:
             self._last_estimate, self._last_outline = estimate, stats.get('pose_outline')
             self._last_height_change = change
+            self._last_part_shift = stats.get('part_shift')
         # Counted before publishing: whoever receives the estimate sees it counted.
         self._count('processed' if estimate.valid else 'invalid')
         if stats.get('aligned'):
@@ -440,7 +459,8 @@ class PoseEstimatorNode(Node):
                 return pose, note
             self._goal_pose, self._goal_contrast = pose, contrast
             # (only a captured frame is known to show the arm's pose at its stamp)
-            self._goal_height = self._heights.at(stamp_to_seconds(stamp)) if captured else None
+            arm = self._arm_poses.at(stamp_to_seconds(stamp)) if captured else None
+            self._goal_height = None if arm is None else float(arm[2])
             stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
             self._goal_pub.publish(pose4_to_pose_stamped(pose, stamp, self._frame_id))
         self.get_logger().info(f'goal set from {source}: {_format_pose(pose)}')
@@ -510,6 +530,7 @@ class PoseEstimatorNode(Node):
             counts, missing, estimate = dict(self._counts), self._gaps.missing, self._last_estimate
             outline = self._last_outline
             height = self._height_status(self._last_height_change)
+            shift = self._last_part_shift
             contrast = self._goal_contrast
         goal_note = self._contrast_note(contrast)
         level, message = DiagnosticStatus.OK, 'estimating'
@@ -534,6 +555,8 @@ class PoseEstimatorNode(Node):
                   KeyValue(key='goal contrast',
                            value='' if contrast is None else f'{contrast:.1f}'),
                   KeyValue(key='arm height', value=height),
+                  KeyValue(key='part shift',
+                           value='' if shift is None else f'{1e3 * shift:.2f} mm'),
                   KeyValue(key='missing frames', value=str(missing))]
         values += [KeyValue(key=f'{key} frames', value=str(n)) for key, n in counts.items()]
         values += [KeyValue(key=key, value=text) for key, text in self._stages.key_values()]
@@ -579,32 +602,32 @@ class PoseEstimatorNode(Node):
         self._goal_pose = self._goal_height = self._goal_contrast = None
         self._publish_no_goal()
 
-    # ---------------------------------------------------------------- the arm's height
+    # ---------------------------------------------------------------- the arm's pose
 
     def _on_description(self, msg):
-        """robot_description: the URDF whose ``camera_link`` height the joint states give."""
+        """robot_description: the URDF whose ``camera_link`` pose the joint states give."""
         link = self.get_parameter('camera_link').value
         try:
             model = UrdfModel(msg.data)
         except (ValueError, SyntaxError, AttributeError) as exc:   # (ParseError: SyntaxError)
             self.get_logger().error(f'robot_description is not a usable URDF ({exc}): the '
-                                    "arm's height is unknown")
+                                    "arm's pose is unknown")
             model = None
         if model is not None and link not in model.links:
             self.get_logger().error(f"robot_description has no link '{link}' (camera_link): "
-                                    "the arm's height is unknown")
+                                    "the arm's pose is unknown")
             model = None
         with self._lock:
             if model is None:
-                self._chain_joints, self._heights = None, HeightHistory()
+                self._chain_joints, self._arm_poses = None, ArmPoseHistory()
                 return
             self._chain_joints = {j.name for j in model.chain(link) if j.moving}
             # (forward kinematics only for the joint states a frame's lookup uses)
-            self._heights = HeightHistory(
-                height=lambda positions: model.link_pose(link, positions)[2, 3])
+            self._arm_poses = ArmPoseHistory(pose=lambda positions: _camera_pose(
+                model.link_pose(link, positions)))
 
     def _on_joints(self, msg):
-        """joint_states: the arm's joints at the message's stamp, for the camera's height."""
+        """joint_states: the arm's joints at the message's stamp, for the camera's pose."""
         with self._lock:
             needed = self._chain_joints
         if needed is None:
@@ -614,22 +637,23 @@ class PoseEstimatorNode(Node):
         if missing:
             if self._throttle.ready('joints'):
                 self.get_logger().warn(f'joint_states lacks joints {sorted(missing)} of '
-                                       "robot_description: the arm's height is unknown")
+                                       "robot_description: the arm's pose is unknown")
             return
         with self._lock:
-            self._heights.add(stamp_to_seconds(msg.header.stamp), positions)
+            self._arm_poses.add(stamp_to_seconds(msg.header.stamp), positions)
             self._joints_arrived.notify_all()
 
-    def _height_change(self, stamp):
-        """The camera's height at ``stamp`` (s) minus at the goal image, or None (unknown).
-        Waits up to JOINTS_WAIT_S for a joint state at or after ``stamp`` (a frame is often
-        published just before the joint states of its instant), then extrapolates."""
+    def _arm_at(self, stamp):
+        """(The camera's height at ``stamp`` (s) minus at the goal image, its 4-DOF pose in
+        the arm's base at ``stamp``), each None where unknown.  Waits up to JOINTS_WAIT_S for
+        a joint state at or after ``stamp`` (a frame is often published just before the joint
+        states of its instant), then extrapolates."""
         with self._lock:
-            if self._goal_height is not None and len(self._heights):
-                self._joints_arrived.wait_for(lambda: self._heights.newest >= stamp,
+            if len(self._arm_poses):
+                self._joints_arrived.wait_for(lambda: self._arm_poses.newest >= stamp,
                                               JOINTS_WAIT_S)
-            now, goal = self._heights.at(stamp), self._goal_height
-        return None if now is None or goal is None else now - goal
+            now, goal = self._arm_poses.at(stamp), self._goal_height
+        return (None if now is None or goal is None else float(now[2]) - goal), now
 
     def _height_status(self, change):
         """(Under the lock.)  What the diagnostics say of the arm's height."""
@@ -640,7 +664,7 @@ class PoseEstimatorNode(Node):
             return f'{1e3 * change:+.1f} mm since the goal'
         if self._chain_joints is None:
             return 'unknown: no robot_description with camera_link'
-        if not len(self._heights):
+        if not len(self._arm_poses):
             return 'unknown: no joint_states'
         return ('unknown: no height at the goal image' if self._goal_pose is not None
                 and self._goal_height is None else 'unknown at the latest frame')
@@ -691,11 +715,16 @@ def _contrast_problem(value):
     return ''
 
 
-def _height_error_problem(value):
-    """Why ``max_height_error`` = ``value`` is refused, or ''."""
-    if not 0.0 <= value <= MAX_HEIGHT_ERROR:
-        return f'max_height_error={value}: must be in [0, {MAX_HEIGHT_ERROR:g}] m'
+def _tolerance_problem(name, value):
+    """Why ``max_height_error`` or ``max_part_shift`` (``name``) = ``value`` is refused, or ''."""
+    if not 0.0 <= value <= MAX_ARM_TOLERANCE:
+        return f'{name}={value}: must be in [0, {MAX_ARM_TOLERANCE:g}] m'
     return ''
+
+
+def _camera_pose(transform):
+    """The 4-DOF pose (x, y, z, Rz) of a camera frame given as a 4x4 transform."""
+    return pose4_from_site(transform[:3, 3], transform[:3, :3])
 
 
 def main(args=None):

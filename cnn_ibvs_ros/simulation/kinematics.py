@@ -11,18 +11,11 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from cnn_ibvs_ros.core.pose import wrap_angle
+from cnn_ibvs_ros.core.pose import pose4_from_site, wrap_angle
 
 JOINT_NAMES = tuple(f'joint_{i}' for i in range(1, 7))
 CAMERA_SITE = 'camera_optical_frame'
 DOWN = np.array([0.0, 0.0, -1.0])
-
-
-def pose4_from_site(pos, xmat):
-    """(x, y, z, Rz) of a camera frame given its position and 3x3 rotation (flattened ok)."""
-    rot = np.asarray(xmat, dtype=float).reshape(3, 3)
-    up = -rot[:, 1]
-    return np.array([pos[0], pos[1], pos[2], np.arctan2(up[1], up[0])])
 
 
 def _cross(a, b):

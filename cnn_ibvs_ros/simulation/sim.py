@@ -16,8 +16,8 @@ import numpy as np
 
 from cnn_ibvs_ros.core.estimate import BASE_FRAME
 from cnn_ibvs_ros.core.gl_preload import preload_before_gl
-from cnn_ibvs_ros.simulation.kinematics import CAMERA_SITE, JOINT_NAMES, CameraKinematics, pose4_from_site
-from cnn_ibvs_ros.core.pose import wrap_angle
+from cnn_ibvs_ros.core.pose import pose4_from_site, wrap_angle
+from cnn_ibvs_ros.simulation.kinematics import CAMERA_SITE, JOINT_NAMES, CameraKinematics
 
 MODEL_PATH = Path(__file__).parent / 'assets' / 'mh5_scene.xml'
 CAMERA_NAME = 'eye_in_hand'
