@@ -172,6 +172,7 @@ def test_a_tracked_frame_that_moves_the_part_in_the_base_is_acquired_afresh(rend
     assert estimate.valid and estimator.last_stats['aligned']
     assert estimator.last_stats['tracked'] == (not max_part_shift)
     if max_part_shift:
+        assert estimator.last_stats['slid']
         assert estimator.last_stats['part_shift'] == pytest.approx(0.005, abs=0.5e-3)
         estimate = estimator.estimate(cur_img, arm_pose=moved)   # the new acquisition's place
         assert estimate.valid and estimator.last_stats['tracked']

@@ -516,8 +516,9 @@ class PartAlignedEstimator:
         if self._arm is None or self._place is None:
             return False
         shift = outline_shift(self._place, part_place(self._arm, pose))
-        self.last_stats['part_shift'] = shift
-        return shift > self.max_part_shift
+        slid = shift > self.max_part_shift
+        self.last_stats.update(part_shift=shift, slid=slid)
+        return slid
 
     def _at_arm_height(self, estimate):
         """(A valid coarse ``estimate`` with its z replaced by the arm's (the goal's plus the

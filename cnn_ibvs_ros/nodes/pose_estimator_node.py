@@ -139,7 +139,7 @@ class PoseEstimatorNode(Node):
         self._pending = None         # (newest frame not yet taken by the worker, its arrival)
         self._stages = StageTimes(('queue', 'decode', 'joints', 'inference', 'publish', 'total'))
         self._counts = {'processed': 0, 'invalid': 0, 'skipped': 0, 'bad': 0, 'aligned': 0,
-                        'recovered': 0}
+                        'recovered': 0, 'slid': 0}
         self._goal_pose = None       # cached goal estimate, None = no goal
         self._goal_generation = 0    # bumped by every goal change, so stale jobs don't publish
         self._staged_goal = None     # (path, image) validated by the parameter callback
@@ -417,6 +417,13 @@ class PoseEstimatorNode(Node):
             self._count('aligned')   # cnn_aligned: the fine stage counted for this frame
         if stats.get('recovered'):
             self._count('recovered')     # ... found by the search beyond the coarse stage
+        if stats.get('slid'):            # a tracked registration moved the part: acquired afresh
+            slid = self._count('slid')
+            if self._throttle.ready('slid'):
+                self.get_logger().info(
+                    f"tracked lock slid: the part's outline {1e3 * stats['part_shift']:.1f} mm "
+                    f'from where its acquisition put it in the arm\'s base (max_part_shift), '
+                    f'acquired afresh ({slid} such frames so far)')
         self._current_pub.publish(estimate_to_pose_cov_stamped(estimate, msg.header.stamp))
         if self._tf_pub is not None and estimate.valid and estimate.frame == PART_FRAME:
             self._publish_part_tf(estimate.pose, msg.header)
@@ -688,7 +695,8 @@ class PoseEstimatorNode(Node):
         invalid), skipped (replaced while busy), bad (undecodable), aligned (method
         cnn_aligned: the alignment refined the estimate), recovered (of those, found where
         the coarse stage was refused or far off: the search where the part was last seen, or
-        the wide search)."""
+        the wide search), slid (a tracked registration moved the part further than
+        max_part_shift in the arm's base: acquired afresh)."""
         with self._lock:
             return dict(self._counts)
 
