@@ -616,6 +616,7 @@ def test_cnn_aligned_gets_the_arms_pose_at_each_frames_stamp(make_harness, sure_
         return statuses and dict((v.key, v.value) for v in statuses[-1].values)[
             'arm height'].endswith('mm since the goal')
     assert h.spin_until(shown, timeout=5.0)
+    assert 'part shift' in dict((v.key, v.value) for v in statuses[-1].values)
     h.estimate_for(rgb_to_image_msg(CURRENT, stamp(9)))     # 5 s past the last joint state
     assert seen[-1] is None and arms[-1] is None
     before = len(h.node._arm_poses)
