@@ -654,9 +654,11 @@ class PoseEstimatorNode(Node):
         """(The camera's height at ``stamp`` (s) minus at the goal image, its 4-DOF pose in
         the arm's base at ``stamp``), each None where unknown.  Waits up to JOINTS_WAIT_S for
         a joint state at or after ``stamp`` (a frame is often published just before the joint
-        states of its instant), then extrapolates."""
+        states of its instant), then extrapolates; not where neither check would use it."""
+        fine = self._estimators['cnn_aligned']
         with self._lock:
-            if len(self._arm_poses):
+            used = fine.max_part_shift or (fine.max_height_error and self._goal_height is not None)
+            if used and len(self._arm_poses):
                 self._joints_arrived.wait_for(lambda: self._arm_poses.newest >= stamp,
                                               JOINTS_WAIT_S)
             now, goal = self._arm_poses.at(stamp), self._goal_height
