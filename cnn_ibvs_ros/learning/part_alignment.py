@@ -458,14 +458,10 @@ class PartAlignedEstimator:
         if tracked and near is not None:
             # A coarse stage that checks a known pose (the crop stage) looks only there: at
             # the predicted pose, while the registration runs beside it.
-            goal_pose, _, _, k = self._goal
-            predicted = compose_motion(goal_pose, motion_from_warp(
-                self._predicted_warp(), goal_pose[2], k['fx']))
+            predicted = self._warp_pose(self._predicted_warp())
             tracking = self._helper().submit(self._track_and_fit, image)
             check = near(image, predicted)
             best, pose, fits = tracking.result()
-            if best is not None and self._slid(pose):
-                best = None
             if best is not None:
                 stats.update(inliers=best[1], rms_px=best[2])
                 if not check.valid:
@@ -483,12 +479,8 @@ class PartAlignedEstimator:
         if not estimate.valid:
             self._track = None
             return self._recover(image, near, coarse_pose) or (estimate, None)
-        goal_pose, points, normals, k = self._goal
         if tracked and near is None:
             best = self._track_frame(image)
-            if best is not None and self._slid(compose_motion(
-                    goal_pose, motion_from_warp(best[0], goal_pose[2], k['fx']))):
-                best = None
             stats['tracked'] = best is not None
         if best is None:
             best = self._acquire(image, estimate.pose)
@@ -504,18 +496,22 @@ class PartAlignedEstimator:
             return estimate, None
         self._track = (self._track[1] if self._track else None, best[0])
         stats['aligned'] = True
-        motion = motion_from_warp(best[0], goal_pose[2], k['fx'])
-        return Estimate(compose_motion(goal_pose, motion), True, estimate.confidence,
-                        PART_FRAME, ALIGNED_SIGMA ** 2), best[3]
+        return Estimate(self._warp_pose(best[0]), True, estimate.confidence, PART_FRAME,
+                        ALIGNED_SIGMA ** 2), best[3]
 
-    def _slid(self, pose):
-        """Whether a tracked frame's ``pose`` puts the part's outline further than
-        ``max_part_shift`` from where the lock's acquisition put it in the arm's base (the
-        part lies still while the arm servos: the lock slid along an edge); False where the
-        arm's pose is unknown at either."""
+    def _warp_pose(self, warp):
+        """The camera's pose in the part's frame that a ``warp`` of the goal's points gives."""
+        goal_pose, _, _, k = self._goal
+        return compose_motion(goal_pose, motion_from_warp(warp, goal_pose[2], k['fx']))
+
+    def _slid(self, warp):
+        """Whether a tracked ``warp`` puts the part's outline further than ``max_part_shift``
+        from where the lock's acquisition put it in the arm's base (the part lies still while
+        the arm servos: the lock slid along an edge); False where the arm's pose is unknown at
+        either."""
         if self._arm is None or self._place is None:
             return False
-        shift = outline_shift(self._place, part_place(self._arm, pose))
+        shift = outline_shift(self._place, part_place(self._arm, self._warp_pose(warp)))
         slid = shift > self.max_part_shift
         self.last_stats.update(part_shift=shift, slid=slid)
         return slid
@@ -563,22 +559,22 @@ class PartAlignedEstimator:
         best = self._track_frame(image)
         if best is None:
             return None, None, None
-        goal_pose, _, _, k = self._goal
-        pose = compose_motion(goal_pose, motion_from_warp(best[0], goal_pose[2], k['fx']))
+        pose = self._warp_pose(best[0])
         return best, pose, self._outline_fits(image, pose) if self.min_pose_outline else None
 
     def _track_frame(self, image):
         """Tracking: the registration from the last two warps' motion continued, not bound
         to the CNN (which may go wild in a new light while the part's own edges are followed
-        frame to frame); None where it has fewer inliers than its acquisition allows (a wrong
-        branch: acquire again)."""
+        frame to frame); None where it has fewer inliers than its acquisition allows or moves
+        the part in the arm's base (:meth:`_slid`): a wrong branch, acquire again."""
         _, points, _, k = self._goal
         warp = self._predicted_warp()
         pyramid = self._search_region(image, [points @ warp[:, :2].T + warp[:, 2]], k,
                                       TRACK_LEVELS)
         best = self._best([(warp, pyramid, (TRACK_SETTLE, TRACK_SETTLED_PX), None)])
-        if best is not None and best[1] < max(self.min_inliers,
-                                              self._acquired_inliers - TRACK_INLIER_DROP):
+        if best is not None and (best[1] < max(self.min_inliers,
+                                               self._acquired_inliers - TRACK_INLIER_DROP)
+                                 or self._slid(best[0])):
             return None
         return best
 
@@ -606,7 +602,7 @@ class PartAlignedEstimator:
                 self._at_arm_z(goal_pose)[2] if scans else None)
         if not self._passes(best, unbound=True):
             return None
-        pose = compose_motion(goal_pose, motion_from_warp(best[0], goal_pose[2], k['fx']))
+        pose = self._warp_pose(best[0])
         check = near(image, pose)
         if not check.valid:
             return None
@@ -741,8 +737,7 @@ class PartAlignedEstimator:
             for i, ((warp, inliers, rms, _), unbound) in enumerate(found):
                 if inliers < self.min_inliers:
                     break
-                fits = self._outline_fits(image, compose_motion(
-                    goal_pose, motion_from_warp(warp, goal_pose[2], k['fx'])), level)
+                fits = self._outline_fits(image, self._warp_pose(warp), level)
                 found[i] = ((warp, inliers, rms, fits), unbound)
                 if self._fit_holds(fits, unbound) and not (
                         unbound and self._turned_fits_as_well(image, warp, fits[0])):
@@ -756,15 +751,13 @@ class PartAlignedEstimator:
         sensor noise: the outline turned and left where it was can fit a little worse than
         the turned part does once registered)."""
         goal_pose, points, normals, k = self._goal
-        turned = part_turned(compose_motion(goal_pose, motion_from_warp(warp, goal_pose[2],
-                                                                        k['fx'])))
+        turned = part_turned(self._warp_pose(warp))
         start = warp_from_motion(relative_motion(turned, goal_pose), goal_pose[2], k['fx'])
         pyramid = self._search_region(image, [points @ start[:, :2].T + start[:, 2]], k)
         result = register(points, normals, pyramid, start, MAX_SETTLE, SETTLED_PX)
         if result is None:
             return False
-        pose = compose_motion(goal_pose, motion_from_warp(result[0], goal_pose[2], k['fx']))
-        return self._outline_fits(image, pose, pyramid[-1])[0] >= fraction
+        return self._outline_fits(image, self._warp_pose(result[0]), pyramid[-1])[0] >= fraction
 
     def _agrees(self, motion, cnn_motion):
         """Whether an alignment's ``motion`` is within ``max_correction`` of the CNN's."""
