@@ -25,6 +25,10 @@
                             # the estimated pose, lies within 1 px of an image edge (or the part turned
                             # end for end fits better); a registration not bound to the network must
                             # fit 0.15 more; 0 = no check (docs/learning.md)
+    min_fit_margin: 0.1     # method cnn_aligned: invalid where another registration of the frame, 3 px
+                            # or more away, fits this fraction of the goal's points or less short of the
+                            # one that passed the outline check (two places fit: a dim part in sensor
+                            # noise); 0 = no check (docs/learning.md)
     max_height_error: 0.005 # method cnn_aligned: z is the arm's height change since the goal image
                             # (joint_states + robot_description), and the images must agree with it
                             # within this (m; 0.2 of the distance aside from the goal's view more for

@@ -712,3 +712,40 @@ def test_bench_align_reports_both_stages():
     assert result['pairs'] == 2 and result['counted'] == 2
     assert max(result['aligned_error']['max'][:2]) < 0.5          # mm
     assert result['aligned_error']['median'][2] < result['cnn_error']['median'][2]
+
+
+@pytest.mark.parametrize('min_fit_margin', [0.1, 0.0], ids=['checked', 'off'])
+def test_a_frame_whose_edges_fit_two_places_goes_out_invalid(renders, min_fit_margin):
+    """Where the frame shows the part's edges at two places 5 mm apart (two views of it
+    blended), the acquisition from the CNN's pose at one of them finds both, each with about as
+    many of the goal's points on an edge, and the frame goes out invalid, saying so; the frame
+    of one view, from the same CNN pose, has no such rival; with min_fit_margin 0 the blend
+    goes out valid, at one of the two places."""
+    from cnn_ibvs_ros.simulation.sim import MH5Sim, pose_from_part_relative
+    (goal_img, cur_img), (goal_true, cur_true) = renders
+    sim = MH5Sim()
+    try:
+        sim.place(pose_from_part_relative(compose_motion(cur_true, [0.0, 0.005, 0.0, 0.0]),
+                                          sim.part_pose(), sim.block_top_z))
+        aside_img, aside = sim.render().copy(), sim.part_relative_camera_pose()
+    finally:
+        sim.close()
+    blend = ((cur_img.astype(np.uint16) + aside_img) // 2).astype(np.uint8)
+    cnn = StubCNN()
+    cnn.poses = [(goal_true, True)] + [(aside, True)] * 2
+    estimator = PartAlignedEstimator(cnn, min_fit_margin=min_fit_margin)
+    estimator.estimate_goal(goal_img)
+    estimate = estimator.estimate(aside_img)
+    assert estimate.valid and estimator.last_stats['aligned']
+    assert estimator.last_stats['fit_margin'] > 0.3, estimator.last_stats
+    estimator._track = None
+    estimate = estimator.estimate(blend)
+    assert estimator.last_stats['fit_margin'] < 0.1, estimator.last_stats
+    if min_fit_margin:
+        assert not estimate.valid and estimator.last_stats['ambiguous']
+        assert 'another place' in estimate.reason and estimator._track is None
+    else:
+        assert estimate.valid and estimator.last_stats['aligned']
+        assert min(np.abs(estimate.pose[1] - [cur_true[1], aside[1]])) < 1e-3
+    with pytest.raises(ValueError, match='min_fit_margin'):
+        PartAlignedEstimator(cnn, min_fit_margin=1.0)

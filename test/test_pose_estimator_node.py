@@ -510,8 +510,11 @@ def test_cnn_aligned_needs_a_part_relative_model(make_harness, sure_model_path):
     values = dict((v.key, v.value) for v in statuses[-1].values)
     assert float(values['pose outline']) > 0.9      # the check's figure on the aligned frame
     assert values['recovered frames'] == '0'        # (aligned from the CNN, not recovered)
-    with pytest.raises(ValueError, match=r'min_pose_outline=1.0: must be in \[0, 1\)'):
-        make_harness(model=sure_model_path, method='cnn_aligned', min_pose_outline=1.0)
+    assert values['ambiguous frames'] == '0'        # (no other place fitted about as well)
+    assert h.node._estimators['cnn_aligned'].min_fit_margin == pytest.approx(0.1)
+    for name in ('min_pose_outline', 'min_fit_margin'):
+        with pytest.raises(ValueError, match=rf'{name}=1.0: must be in \[0, 1\)'):
+            make_harness(model=sure_model_path, method='cnn_aligned', **{name: 1.0})
     h = make_harness(model=sure_model_path, method='cnn_aligned', min_pose_outline=0.0)
     h.estimate_for(rgb_to_image_msg(GOAL, stamp(1)))
     assert h.trigger('capture_goal').success

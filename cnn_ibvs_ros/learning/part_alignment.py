@@ -73,6 +73,14 @@ from it, and a coarse estimate further off the arm's than :data:`COARSE_HEIGHT_S
 own z variance goes out invalid: it has not seen the part (under a new light the coarse stages
 can be confidently centimetres off in z, x, y and heading at once).
 
+One place only: an acquisition (or a recovery) tries several starts, and where another of its
+registrations that agrees with the arm's height fits the goal's points (:data:`RIVAL_PX` or
+more away) within ``min_fit_margin`` as well as the one that passed the outline check, the
+frame goes out invalid: in a dim part under sensor noise a third to a half of the points find
+an edge wherever they are put, the true place fits ~0.6 and so does a place 6 mm aside where a
+seam of the platform and a groove of the part stand in for the part's faint sides, and the
+outline check passes both.  (A place that every start finds is not seen so.)
+
 The part lies still: given the camera's pose in the arm's base (``arm_pose``, the arm's
 kinematics), each acquisition tells where the part lies in the base (:func:`part_place`), and a
 tracked frame whose registration puts the part's outline further than ``max_part_shift`` from
@@ -139,6 +147,9 @@ COARSE_HEIGHT_SIGMAS = 6.0
 # lock (most 5-10 mm off in z) is refused as before, and false locks a quarter turn off in a dim
 # part (66-77 %) fail the stricter check.
 HEIGHT_ERROR_GROWTH = 0.2
+# A registration's rival puts the goal's points this far (px) or more from where it does: nearer
+# ones are the same fit (3 px is ~2 mm at 0.3 m).
+RIVAL_PX = 3.0
 # Expected error of an aligned estimate (m, m, m, rad): its published variances.
 ALIGNED_SIGMA = np.array([0.3e-3, 0.3e-3, 1.0e-3, math.radians(0.2)])
 # Largest drop of the inlier fraction from the last acquisition that a tracked frame may show
@@ -265,21 +276,31 @@ class PartAlignedEstimator:
         a lock's acquisition and a tracked frame given ``arm_pose``, that still counts as
         tracking (0 = off; the good tracked frames of seed 33's combined trial 23 moved it
         0.05-1.3 mm).
+    min_fit_margin: least margin (fraction of the goal's points on an edge) by which a
+        registration acquired afresh (or recovered) that passed the outline check must beat
+        any other registration of the frame that agrees with the arm's height and lies
+        :data:`RIVAL_PX` or more away; below it the frame goes out invalid (0 = off).  Near
+        the goal's view in the scenarios' scenes (seeds 41 and 42, 1800 acquisitions), 4 of
+        1745 right ones (1 mm, 0.5 deg) beat their rival by less than 0.1, 8 of the 11 false
+        locks of a dim noisy scene (seed 42 combined 24, 6 mm off) and the one half a turn off
+        by less.
     Every other attribute (``device``, ``input_size``, ``min_confidence``...) is the CNN's.
     """
 
     def __init__(self, cnn, intrinsics=None, min_inliers=0.5, min_outline_inliers=0.9,
                  max_correction=(0.02, 0.02, 0.06, math.radians(15.0)), pad_px=3,
                  min_points=30, min_pose_outline=0.65, max_height_error=0.005,
-                 max_part_shift=0.003):
+                 max_part_shift=0.003, min_fit_margin=0.1):
         if cnn.reference_frame != PART_FRAME:
             raise ValueError(f"part alignment needs a part-relative model (frame '{PART_FRAME}'),"
                              f" got frame '{cnn.reference_frame}'")
         for name, value in (('min_inliers', min_inliers), ('min_outline_inliers', min_outline_inliers)):
             if not 0.0 < value < 1.0:
                 raise ValueError(f'{name} must be in (0, 1), got {value}')
-        if not 0.0 <= min_pose_outline < 1.0:
-            raise ValueError(f'min_pose_outline must be in [0, 1), got {min_pose_outline}')
+        for name, value in (('min_pose_outline', min_pose_outline),
+                            ('min_fit_margin', min_fit_margin)):
+            if not 0.0 <= value < 1.0:
+                raise ValueError(f'{name} must be in [0, 1), got {value}')
         for name, value in (('max_height_error', max_height_error),
                             ('max_part_shift', max_part_shift)):
             if not (math.isfinite(value) and value >= 0.0):
@@ -294,6 +315,7 @@ class PartAlignedEstimator:
         self.min_pose_outline = float(min_pose_outline)
         self.max_height_error = float(max_height_error)
         self.max_part_shift = float(max_part_shift)
+        self.min_fit_margin = float(min_fit_margin)
         self._height = None     # this frame's height change from the arm (m), None: unknown
         self._arm = None        # this frame's camera pose in the arm's base, None: unknown
         self._place = None      # the part's place in the base at the lock's acquisition
@@ -485,6 +507,9 @@ class PartAlignedEstimator:
         if best is None:
             best = self._acquire(image, estimate.pose)
             self._acquired_inliers = best[1] if best is not None else 0.0
+            refused = self._refused_as_ambiguous(estimate, best)
+            if refused is not None:
+                return refused, None
             if self.min_pose_outline and not self._passes(best):
                 recovered = self._recover(image, near, estimate.pose)
                 if recovered is not None:
@@ -587,8 +612,9 @@ class PartAlignedEstimator:
         and around the CNN's ``cnn_pose`` (a valid one, or one refused for its standoff) over
         :data:`WIDE_GRID`.  What it finds must pass the outline check by ``UNBOUND_MARGIN``
         more, then the coarse stage's own check at the pose found (``near``: the crop stage),
-        as a tracked frame does.  (estimate, its outline fits), or None (nothing passed, no
-        stage to check with, or the outline check off)."""
+        as a tracked frame does, and beat its rival by ``min_fit_margin``.  (estimate, its
+        outline fits), (the estimate refused as ambiguous, None: :meth:`_refused_as_ambiguous`)
+        or None (nothing passed, no stage to check with, or the outline check off)."""
         if near is None or not self.min_pose_outline:
             return None
         goal_pose, _, _, k = self._goal
@@ -606,6 +632,9 @@ class PartAlignedEstimator:
         check = near(image, pose)
         if not check.valid:
             return None
+        refused = self._refused_as_ambiguous(check, best)
+        if refused is not None:
+            return refused, None
         self._track, self._acquired_inliers = (None, best[0]), best[1]
         self.last_stats.update(aligned=True, recovered=True, inliers=best[1], rms_px=best[2])
         return Estimate(pose, True, check.confidence, PART_FRAME, ALIGNED_SIGMA ** 2), best[3]
@@ -715,10 +744,13 @@ class PartAlignedEstimator:
         it)), the one with the most inliers that agrees and, given ``check`` ((the image, its
         full-resolution level around the tries)), passes the outline check, as an unbound
         one where not bound (:meth:`_fit_holds`; else the bound one with the most; without
-        ``check``, the one with the most): (warp, inliers, rms px, its outline fits or None),
-        or None."""
+        ``check``, the one with the most): (warp, inliers, rms px, its outline fits or None,
+        its rival or None), or None.  The rival, of one that passed the check: (the most
+        inliers of a registration of the tries that agrees with the arm's height, bound to the
+        CNN or not, and puts the goal's points :data:`RIVAL_PX` or more from where it does,
+        0.0 where none; that distance, px)."""
         goal_pose, points, normals, k = self._goal
-        found = []
+        found, placed = [], []     # (the latter: every one that agrees with the arm's height)
         for warp, pyramid, settle, cnn_motion in tries:
             result = register(points, normals, pyramid, warp, *settle)
             if result is None:
@@ -726,23 +758,58 @@ class PartAlignedEstimator:
             motion = motion_from_warp(result[0], goal_pose[2], k['fx'])
             agrees = self._height_agrees(motion)
             aside = not agrees and check is not None and self._height_agrees(motion, aside=True)
+            if agrees or aside:
+                placed.append(result)
             if (agrees or aside) and (cnn_motion is None or self._agrees(motion, cnn_motion)):
                 # (checked as one not bound to the CNN where only the bound aside admits it;
                 # a tracked frame is not checked here: its scale must agree)
                 unbound = check is not None and (cnn_motion is None or aside)
-                found.append((result + (None,), unbound))
+                found.append((result + (None, None), unbound))
         found.sort(key=lambda entry: -entry[0][1])
         if check is not None:
             image, level = check
-            for i, ((warp, inliers, rms, _), unbound) in enumerate(found):
+            for i, ((warp, inliers, rms, _, _), unbound) in enumerate(found):
                 if inliers < self.min_inliers:
                     break
                 fits = self._outline_fits(image, self._warp_pose(warp), level)
-                found[i] = ((warp, inliers, rms, fits), unbound)
+                found[i] = ((warp, inliers, rms, fits, None), unbound)
                 if self._fit_holds(fits, unbound) and not (
                         unbound and self._turned_fits_as_well(image, warp, fits[0])):
-                    return found[i][0]
+                    return warp, inliers, rms, fits, self._rival(warp, placed)
         return next((result for result, unbound in found if not unbound), None)
+
+    def _rival(self, warp, registrations):
+        """(The most inliers of ``registrations`` (:func:`register` results) that put the
+        goal's points :data:`RIVAL_PX` or more from where ``warp`` does, 0.0 where none; the
+        furthest of them at those inliers, px): another place that the frame's edges fit."""
+        points = self._goal[1]
+        here = points @ warp[:, :2].T + warp[:, 2]
+        rival = (0.0, 0.0)
+        for other, inliers, _ in registrations:
+            apart = float(np.max(np.linalg.norm(points @ other[:, :2].T + other[:, 2] - here,
+                                                axis=1)))
+            if apart >= RIVAL_PX and (inliers, apart) > rival:
+                rival = (inliers, apart)
+        return rival
+
+    def _refused_as_ambiguous(self, estimate, best):
+        """``estimate`` marked invalid (the lock ended) where registration ``best``
+        (:meth:`_best`) passed the outline check but beats its rival by less than
+        ``min_fit_margin`` of the goal's points: the frame's edges fit another place about as
+        well, and nothing in it tells which is the part's.  None where it is not so
+        (``last_stats['fit_margin']``: its margin, where it has a rival measured)."""
+        if best is None or best[4] is None:
+            return None
+        rival, apart = best[4]
+        self.last_stats['fit_margin'] = margin = best[1] - rival
+        if margin >= self.min_fit_margin or not self.min_fit_margin:
+            return None
+        self._track = None
+        self.last_stats.update(aligned=False, ambiguous=True)
+        return dataclasses.replace(estimate, valid=False, reason=(
+            f"the frame's edges fit another place {apart:.0f} px away about as well "
+            f"({rival:.0%} of the goal's points on an edge there, {best[1]:.0%} at the best; "
+            f'min_fit_margin {self.min_fit_margin:.0%}): it cannot tell where the part is'))
 
     def _turned_fits_as_well(self, image, warp, fraction):
         """Whether the part turned end for end where registration ``warp`` puts it, itself

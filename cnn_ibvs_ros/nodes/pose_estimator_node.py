@@ -122,9 +122,10 @@ class PoseEstimatorNode(Node):
         min_confidence = self.get_parameter('min_confidence').value
         if not 0.0 < min_confidence < 1.0:
             raise ValueError(f'parameter min_confidence={min_confidence}: must be in (0, 1)')
-        min_pose_outline = self.get_parameter('min_pose_outline').value
-        if not 0.0 <= min_pose_outline < 1.0:
-            raise ValueError(f'parameter min_pose_outline={min_pose_outline}: must be in [0, 1)')
+        for name in ('min_pose_outline', 'min_fit_margin'):
+            value = self.get_parameter(name).value
+            if not 0.0 <= value < 1.0:
+                raise ValueError(f'parameter {name}={value}: must be in [0, 1)')
         for name in ('max_height_error', 'max_part_shift'):
             problem = _tolerance_problem(name, self.get_parameter(name).value)
             if problem:
@@ -139,7 +140,7 @@ class PoseEstimatorNode(Node):
         self._pending = None         # (newest frame not yet taken by the worker, its arrival)
         self._stages = StageTimes(('queue', 'decode', 'joints', 'inference', 'publish', 'total'))
         self._counts = {'processed': 0, 'invalid': 0, 'skipped': 0, 'bad': 0, 'aligned': 0,
-                        'recovered': 0, 'slid': 0}
+                        'recovered': 0, 'slid': 0, 'ambiguous': 0}
         self._goal_pose = None       # cached goal estimate, None = no goal
         self._goal_generation = 0    # bumped by every goal change, so stale jobs don't publish
         self._staged_goal = None     # (path, image) validated by the parameter callback
@@ -191,7 +192,8 @@ class PoseEstimatorNode(Node):
         self._estimators = {'cnn': coarse, 'orb': orb}
         if cnn.reference_frame == PART_FRAME:   # the fine stage needs the part's geometry
             self._estimators['cnn_aligned'] = PartAlignedEstimator(
-                coarse, min_pose_outline=min_pose_outline,
+                coarse, min_pose_outline=self.get_parameter('min_pose_outline').value,
+                min_fit_margin=self.get_parameter('min_fit_margin').value,
                 max_height_error=self.get_parameter('max_height_error').value,
                 max_part_shift=self.get_parameter('max_part_shift').value)
         if method not in self._estimators:
@@ -264,6 +266,12 @@ class PoseEstimatorNode(Node):
             "part's outline, projected at its pose, lies within 1 px of an edge of the image, "
             'or where the part turned end for end fits better (a registration not bound to '
             'the network must fit 0.15 more); 0 = no check',
+            ParameterType.PARAMETER_DOUBLE, True, 'in [0, 1)'))
+        self.declare_parameter('min_fit_margin', 0.1, desc(
+            "method cnn_aligned: an estimate is invalid where the registration that passed the "
+            "outline check has no more than this fraction of the goal's points on an edge more "
+            'than another registration of the same frame 3 px or more away (the frame fits two '
+            'places about as well: a dim part in sensor noise); 0 = no check',
             ParameterType.PARAMETER_DOUBLE, True, 'in [0, 1)'))
         self.declare_parameter('max_height_error', 0.005, desc(
             "method cnn_aligned: where the arm's joint_states and robot_description give the "
@@ -417,6 +425,8 @@ class PoseEstimatorNode(Node):
             self._count('aligned')   # cnn_aligned: the fine stage counted for this frame
         if stats.get('recovered'):
             self._count('recovered')     # ... found by the search beyond the coarse stage
+        if stats.get('ambiguous'):       # another place fitted about as well: refused
+            self._count('ambiguous')
         if stats.get('slid'):            # a tracked registration moved the part: acquired afresh
             slid = self._count('slid')
             if self._throttle.ready('slid'):
@@ -698,7 +708,8 @@ class PoseEstimatorNode(Node):
         cnn_aligned: the alignment refined the estimate), recovered (of those, found where
         the coarse stage was refused or far off: the search where the part was last seen, or
         the wide search), slid (a tracked registration moved the part further than
-        max_part_shift in the arm's base: acquired afresh)."""
+        max_part_shift in the arm's base: acquired afresh), ambiguous (method cnn_aligned:
+        refused, another place fitted the frame's edges within min_fit_margin as well)."""
         with self._lock:
             return dict(self._counts)
 
