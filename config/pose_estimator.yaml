@@ -26,7 +26,7 @@
                             # end for end fits better); a registration not bound to the network must
                             # fit 0.15 more; 0 = no check (docs/learning.md)
     min_fit_margin: 0.1     # method cnn_aligned: invalid where another registration of the frame, 3 px
-                            # or more away, fits this fraction of the goal's points or less short of the
+                            # or more away, fits less than this fraction of the goal's points short of the
                             # one that passed the outline check (two places fit: a dim part in sensor
                             # noise); 0 = no check (docs/learning.md)
     max_height_error: 0.005 # method cnn_aligned: z is the arm's height change since the goal image

@@ -269,7 +269,7 @@ class PoseEstimatorNode(Node):
             ParameterType.PARAMETER_DOUBLE, True, 'in [0, 1)'))
         self.declare_parameter('min_fit_margin', 0.1, desc(
             "method cnn_aligned: an estimate is invalid where the registration that passed the "
-            "outline check has no more than this fraction of the goal's points on an edge more "
+            "outline check has less than this fraction of the goal's points on an edge more "
             'than another registration of the same frame 3 px or more away (the frame fits two '
             'places about as well: a dim part in sensor noise); 0 = no check',
             ParameterType.PARAMETER_DOUBLE, True, 'in [0, 1)'))
