@@ -29,6 +29,10 @@
                             # or more away, fits less than this fraction of the goal's points short of the
                             # one that passed the outline check (two places fit: a dim part in sensor
                             # noise); 0 = no check (docs/learning.md)
+    interior_weight: 0.25   # method cnn_aligned: weight of the goal's points inside the part's top face
+                            # (grooves, steps: their shadows move with the light) in the refinement of
+                            # the pose that goes out (at most 1 px; the checks keep the plain fit);
+                            # 1 = no refinement (docs/learning.md)
     max_height_error: 0.005 # method cnn_aligned: z is the arm's height change since the goal image
                             # (joint_states + robot_description), and the images must agree with it
                             # within this (m; 0.2 of the distance aside from the goal's view more for

@@ -157,3 +157,26 @@ def test_the_chamfer_search_finds_a_start_the_registration_cannot_reach():
     warp, inliers, _ = max((register(points, normals, fine, w, 12) for w in starts),
                            key=lambda r: r[1])
     assert inliers > 0.9 and error(warp) < 0.2
+
+
+def test_a_prior_weight_keeps_points_whose_edges_moved_from_biasing_the_fit():
+    """The hole's edge moved 1 px more than the part (as a shadow's edge inside the part
+    moves with the light): its points pull the fit off; weighed 0 they do not, and still count
+    as inliers."""
+    goal = pattern()
+    points, normals, _ = edge_points(goal, np.full(SIZE, 255, np.uint8))
+    hole = np.linalg.norm(points - [100.0, 80.0], axis=1) < 12.0
+    assert 20 < hole.sum() < len(points) / 4
+    moved_hole = np.full(SIZE + (3,), (90, 90, 90), np.uint8)
+    cv2.fillPoly(moved_hole, [np.array([[80, 60], [170, 60], [170, 100], [120, 100], [120, 140],
+                                        [80, 140]], np.int32)], (200, 60, 40))
+    cv2.circle(moved_hole, (101, 80), 8, (90, 90, 90), -1, cv2.LINE_AA)
+    pyramid = gradient_pyramid(cv2.GaussianBlur(moved_hole, (0, 0), 0.7), origin=(0.0, 0.0))
+    identity = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    errors = {}
+    for name, prior in (('plain', None), ('prior', np.where(hole, 0.0, 1.0))):
+        warp, inliers, _ = register(points, normals, pyramid, identity, prior=prior)
+        assert inliers > 0.9, name
+        errors[name] = np.max(np.linalg.norm(points[~hole] @ warp[:, :2].T + warp[:, 2]
+                                             - points[~hole], axis=1))
+    assert errors['plain'] > 0.08 and errors['prior'] < 0.02, errors

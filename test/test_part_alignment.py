@@ -351,7 +351,8 @@ def test_a_track_outlives_a_wild_cnn_but_not_an_invalid_one(renders, monkeypatch
 
     monkeypatch.setattr(part_alignment, 'register', spy)
     estimate = estimator.estimate(cur_img)          # tracked, the wild CNN ignored
-    assert estimator.last_stats['aligned'] and calls == [[1]]     # full resolution, once
+    # Full resolution, once, then the refinement of the pose that goes out (there too).
+    assert estimator.last_stats['aligned'] and calls == [[1], [1]]
     error = _motion_error(estimate, goal, cur_true, goal_true)
     assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
     calls.clear()
@@ -527,7 +528,9 @@ def test_a_lock_lost_where_the_coarse_stage_refuses_is_found_where_the_part_was_
     estimator._last_good = estimator._last_good + [[0.0, 0.0, 7.0], [0.0, 0.0, -5.5]]
     estimate = estimator.estimate(cur_img)
     assert estimate.valid and estimator.last_stats['recovered'] and estimate.confidence == 0.95
-    np.testing.assert_allclose(coarse.asked[-1], estimate.pose)   # checked where it was found
+    found = estimator._warp_pose(estimator._track[1])
+    np.testing.assert_allclose(coarse.asked[-1], found)   # checked where it was found
+    np.testing.assert_allclose(estimate.pose, found, atol=3e-4)   # (out refined: a fraction of a px)
     error = _motion_error(estimate, goal, cur_true, goal_true)
     assert np.all(np.abs(error[:2]) < 0.5e-3) and abs(error[2]) < 1.5e-3, error
     estimator._track = None
@@ -749,3 +752,64 @@ def test_a_frame_whose_edges_fit_two_places_goes_out_invalid(renders, min_fit_ma
         assert min(np.abs(estimate.pose[1] - [cur_true[1], aside[1]])) < 1e-3
     with pytest.raises(ValueError, match='min_fit_margin'):
         PartAlignedEstimator(cnn, min_fit_margin=1.0)
+
+
+def test_the_pose_that_goes_out_is_refined_away_from_the_grooves_shadows(monkeypatch):
+    """Under new lights the edges of the shadows in the top face's grooves move, and the goal's
+    points on them turn the fit: the pose that goes out is refined with them weighing
+    INTERIOR_WEIGHT (8 lights: 0.16 deg mean |Rz| error, 0.37 at most, without; 0.08 and 0.16
+    with); the track keeps the fit of every point, and a refinement that would move a point by
+    more than REFINE_PX is not taken; interior_weight 1 refines nothing, above 1 is refused."""
+    from cnn_ibvs_ros.simulation.sim import MH5Sim, pose_from_part_relative
+    sim = MH5Sim()
+    try:
+        sim.place(pose_from_part_relative(GOAL, sim.part_pose(), sim.block_top_z))
+        goal_img, goal_true = sim.render().copy(), sim.part_relative_camera_pose()
+        rel = compose_motion(GOAL, [0.001, -0.001, 0.003, math.radians(1.0)])
+        lit = []
+        for seed in range(8):
+            sim.reset_scene()
+            sim.change_scene(np.random.default_rng(seed), True, (0, 0), 'eval')
+            sim.place(pose_from_part_relative(rel, sim.part_pose(), sim.block_top_z))
+            lit.append((sim.render().copy(), sim.part_relative_camera_pose()))
+    finally:
+        sim.close()
+    errors = {True: [], False: []}
+    for refine in errors:
+        for cur_img, cur_true in lit:
+            cnn = StubCNN()
+            estimator = PartAlignedEstimator(cnn, interior_weight=0.25 if refine else 1.0)
+            cnn.poses = [(goal_true, True), (cur_true, True)]
+            goal = estimator.estimate_goal(goal_img)
+            estimate = estimator.estimate(cur_img)
+            assert estimate.valid and estimator.last_stats['aligned']
+            error = _motion_error(estimate, goal, cur_true, goal_true)
+            errors[refine].append(abs(math.degrees(wrap_angle(error[3]))))
+            found = estimator._warp_pose(estimator._track[1])     # (the plain fit)
+            if refine:
+                assert 0.0 < estimator.last_stats['refined_px'] <= part_alignment.REFINE_PX
+                assert not np.allclose(estimate.pose, found)
+            else:       # (interior_weight 1: no refinement)
+                assert 'refined_px' not in estimator.last_stats
+                np.testing.assert_allclose(estimate.pose, found)
+    assert max(errors[False]) > 0.3 and max(errors[True]) < 0.2, errors
+    assert np.mean(errors[True]) < 0.6 * np.mean(errors[False]), errors
+    # A refinement that would move the points 2 px is not taken: the fit of every point goes out.
+    real_register = part_alignment.register
+
+    def far(points, normals, pyramid, warp, *settle):
+        result = real_register(points, normals, pyramid, warp, *settle)
+        if len(settle) == 3 and result is not None:     # (the refinement: with the prior)
+            result = (result[0] + [[0.0, 0.0, 2.0], [0.0, 0.0, 0.0]],) + result[1:]
+        return result
+
+    monkeypatch.setattr(part_alignment, 'register', far)
+    cnn = StubCNN()
+    estimator = PartAlignedEstimator(cnn)
+    cnn.poses = [(goal_true, True), (lit[3][1], True)]
+    estimator.estimate_goal(goal_img)
+    estimate = estimator.estimate(lit[3][0])
+    assert estimate.valid and estimator.last_stats['refined_px'] > part_alignment.REFINE_PX
+    np.testing.assert_allclose(estimate.pose, estimator._warp_pose(estimator._track[1]))
+    with pytest.raises(ValueError, match='interior_weight'):
+        PartAlignedEstimator(cnn, interior_weight=1.5)

@@ -512,9 +512,12 @@ def test_cnn_aligned_needs_a_part_relative_model(make_harness, sure_model_path):
     assert values['recovered frames'] == '0'        # (aligned from the CNN, not recovered)
     assert values['ambiguous frames'] == '0'        # (no other place fitted about as well)
     assert h.node._estimators['cnn_aligned'].min_fit_margin == pytest.approx(0.1)
+    assert h.node._estimators['cnn_aligned'].interior_weight == pytest.approx(0.25)
     for name in ('min_pose_outline', 'min_fit_margin'):
         with pytest.raises(ValueError, match=rf'{name}=1.0: must be in \[0, 1\)'):
             make_harness(model=sure_model_path, method='cnn_aligned', **{name: 1.0})
+    with pytest.raises(ValueError, match=r'interior_weight=1.5: must be in \[0, 1\]'):
+        make_harness(model=sure_model_path, method='cnn_aligned', interior_weight=1.5)
     h = make_harness(model=sure_model_path, method='cnn_aligned', min_pose_outline=0.0)
     h.estimate_for(rgb_to_image_msg(GOAL, stamp(1)))
     assert h.trigger('capture_goal').success

@@ -151,12 +151,15 @@ def gradient_pyramid(image, origin, levels=LEVELS):
     return pyramid
 
 
-def register(points, normals, pyramid, warp, max_settle=MAX_SETTLE, settled_px=SETTLED_PX):
+def register(points, normals, pyramid, warp, max_settle=MAX_SETTLE, settled_px=SETTLED_PX,
+             prior=None):
     """Fit the similarity that puts ``points`` (with ``normals``) on the edges of the
     ``pyramid`` (:func:`gradient_pyramid`), coarse to fine, starting from ``warp``.  Returns
     (warp, inlier fraction, rms of the inliers' normal distances in px) or None when too few
     edges were found to fit.  ``max_settle``: most extra passes at each level's last radius,
-    until a pass moves no point by ``settled_px``."""
+    until a pass moves no point by ``settled_px``.  ``prior``: a weight (N,) per point that
+    multiplies its robust weight in the fit (None: all 1; the inlier fraction counts every
+    point alike either way)."""
     warp = np.asarray(warp, np.float64).copy()
     for factor, gx, gy, origin, radii in pyramid:
         pts = points / factor
@@ -168,6 +171,8 @@ def register(points, normals, pyramid, warp, max_settle=MAX_SETTLE, settled_px=S
             # Tukey's biweight on the normal distance, the width of the search as its scale.
             u = np.nan_to_num(d / radius, nan=1.0)
             weights = np.where(np.abs(u) < 1.0, (1.0 - u ** 2) ** 2, 0.0)
+            if prior is not None:
+                weights = weights * prior
             if np.count_nonzero(weights) < 8:
                 return None
             targets = moved + np.nan_to_num(d)[:, None] * rot

@@ -86,6 +86,14 @@ kinematics), each acquisition tells where the part lies in the base (:func:`part
 tracked frame whose registration puts the part's outline further than ``max_part_shift`` from
 there (:func:`outline_shift`) has slid along an edge of the part or the platform: it does not
 count, and the frame is acquired afresh.  (A lock acquired wrong slides undetected.)
+
+The heading: the edges of the grooves in the part's top face are those of the shadows in them,
+which move with the light's direction relative to the part and turn the fit a few tenths of a
+degree.  Everything that decides (the registrations, the checks, the track, the part's place)
+uses every goal point alike; only the pose that goes out is refined, by one more registration
+from the accepted warp in which the points inside the top face weigh ``interior_weight``, and
+only where that moves no point by more than :data:`REFINE_PX` (weighed so inside the fit, the
+outline check would measure what the fit was made to match, and a dim false place got through).
 """
 import dataclasses
 import math
@@ -157,6 +165,13 @@ ALIGNED_SIGMA = np.array([0.3e-3, 0.3e-3, 1.0e-3, math.radians(0.2)])
 TRACK_INLIER_DROP = 0.1
 # The acquisition's search at full resolution alone (radii, px; most extra passes).
 FINE_RADII, FINE_SETTLE = (4.0, 3.0, 2.0, 1.5), 12
+# The refinement of an aligned estimate's pose (PartAlignedEstimator._refined_warp): the goal's
+# points further than OUTLINE_BAND_PX from the part's fitted outline (the grooves and steps in
+# its top face, whose edges are those of the shadows in them and move with the light) weigh
+# interior_weight (by default INTERIOR_WEIGHT); at full resolution, searched REFINE_LEVELS
+# wide; kept where it moves no point by more than REFINE_PX.
+OUTLINE_BAND_PX, INTERIOR_WEIGHT, REFINE_PX = 4.0, 0.25, 1.0
+REFINE_LEVELS = ((1, (1.5,)),)
 # The chamfer search around the CNN's motion: rotations (rad), scales (the CNN's z is its
 # weakest axis: 12 % is ~35 mm at 0.3 m), shifts (px), points scored, starts kept; the margin
 # (px) of the image searched around the starts.
@@ -284,13 +299,20 @@ class PartAlignedEstimator:
         1745 right ones (1 mm, 0.5 deg) beat their rival by less than 0.1, 8 of the 11 false
         locks of a dim noisy scene (seed 42 combined 24, 6 mm off) and the one half a turn off
         by less.
+    interior_weight: weight (0..1) of the goal's edge points inside the part's top face
+        (further than :data:`OUTLINE_BAND_PX` from its fitted outline: the grooves and steps,
+        whose edges are those of the shadows in them and move with the light) in the refinement
+        of the pose that goes out (:meth:`_refined_warp`); 1 = no refinement.  Along 300
+        approaches of 10 frames to the goal's view in the scenarios' scenes (seeds 41 and 42),
+        0.25 took the median |Rz| error at the last frame from 0.10 to 0.07 deg under new lights
+        (90th percentile 0.28 to 0.18) and from 0.11 to 0.08 with the part moved (0.30 to 0.15).
     Every other attribute (``device``, ``input_size``, ``min_confidence``...) is the CNN's.
     """
 
     def __init__(self, cnn, intrinsics=None, min_inliers=0.5, min_outline_inliers=0.9,
                  max_correction=(0.02, 0.02, 0.06, math.radians(15.0)), pad_px=3,
                  min_points=30, min_pose_outline=0.65, max_height_error=0.005,
-                 max_part_shift=0.003, min_fit_margin=0.1):
+                 max_part_shift=0.003, min_fit_margin=0.1, interior_weight=INTERIOR_WEIGHT):
         if cnn.reference_frame != PART_FRAME:
             raise ValueError(f"part alignment needs a part-relative model (frame '{PART_FRAME}'),"
                              f" got frame '{cnn.reference_frame}'")
@@ -301,6 +323,8 @@ class PartAlignedEstimator:
                             ('min_fit_margin', min_fit_margin)):
             if not 0.0 <= value < 1.0:
                 raise ValueError(f'{name} must be in [0, 1), got {value}')
+        if not 0.0 <= interior_weight <= 1.0:
+            raise ValueError(f'interior_weight must be in [0, 1], got {interior_weight}')
         for name, value in (('max_height_error', max_height_error),
                             ('max_part_shift', max_part_shift)):
             if not (math.isfinite(value) and value >= 0.0):
@@ -316,10 +340,13 @@ class PartAlignedEstimator:
         self.max_height_error = float(max_height_error)
         self.max_part_shift = float(max_part_shift)
         self.min_fit_margin = float(min_fit_margin)
+        self.interior_weight = float(interior_weight)
         self._height = None     # this frame's height change from the arm (m), None: unknown
         self._arm = None        # this frame's camera pose in the arm's base, None: unknown
         self._place = None      # the part's place in the base at the lock's acquisition
         self._goal = None       # (CNN goal pose, edge points and normals (centred px), intrinsics)
+        self._prior = None      # the goal's points' weights in the refinement, None: none
+        self._refined = None    # (a tracked warp, _refined_warp of it) from the helper thread
         self._track = None      # the last two accepted warps (centred px; the first may be None)
         self._acquired_inliers = 0.0    # the inlier fraction of the last acquisition
         self._last_good = None  # the warp of the last aligned estimate that passed the check
@@ -363,7 +390,7 @@ class PartAlignedEstimator:
         if not estimate.valid:
             return estimate
         self._goal = self._track = self._last_good = self._wide = self.goal_contrast = None
-        self._place = None
+        self._place = self._prior = None
         k = self._camera(image.shape)
         # From the CNN's pose and from the part turned end for end (the CNN's flips): the
         # outline with more of its points on an edge (the chamfer corner and the step tell).
@@ -381,6 +408,11 @@ class PartAlignedEstimator:
         if len(points) < self.min_points:
             return estimate
         self._goal = (goal_pose, points - centre, point_normals, k)
+        if self.interior_weight < 1.0:
+            ring = seen.astype(np.float32)[:, None]
+            self._prior = np.array([
+                1.0 if abs(cv2.pointPolygonTest(ring, (float(x), float(y)), True))
+                <= OUTLINE_BAND_PX else self.interior_weight for x, y in points - centre])
         self.goal_contrast = outline_contrast(image, goal_pose, k)
         self.last_stats['goal_outline'] = True
         return Estimate(goal_pose, True, estimate.confidence, PART_FRAME, ALIGNED_SIGMA ** 2)
@@ -423,8 +455,32 @@ class PartAlignedEstimator:
             if not self.last_stats.get('tracked'):     # (acquired: where the part lies)
                 self._place = (None if self._arm is None
                                else part_place(self._arm, estimate.pose))
+            if self._prior is not None:
+                accepted, done = self._track[1], self._refined
+                warp, moved = (done[1:] if done is not None and done[0] is accepted
+                               else self._refined_warp(image, accepted))
+                self.last_stats['refined_px'] = moved
+                pose = self._warp_pose(warp)
+                estimate = dataclasses.replace(
+                    estimate, pose=pose if self._height is None else self._at_arm_z(pose))
         self.last_stats['seconds'] = time.perf_counter() - t0
         return estimate
+
+    def _refined_warp(self, image, warp):
+        """(The accepted ``warp`` refined with the goal's points inside the part's top face
+        weighing ``interior_weight`` (the edges of the grooves' shadows move with the light
+        and bias the heading), or ``warp`` itself where that moves a point by more than
+        :data:`REFINE_PX` or finds too few edges; how far it moved the points, px, inf: too
+        few edges).  Only the pose that goes out moves: the checks, the track and the lock's
+        place keep ``warp``."""
+        _, points, normals, k = self._goal
+        here = points @ warp[:, :2].T + warp[:, 2]
+        result = register(points, normals, self._search_region(image, [here], k, REFINE_LEVELS),
+                          warp, TRACK_SETTLE, TRACK_SETTLED_PX, self._prior)
+        moved = (np.inf if result is None else
+                 float(np.max(np.linalg.norm(points @ result[0][:, :2].T + result[0][:, 2] - here,
+                                             axis=1))))
+        return (warp if moved > REFINE_PX else result[0]), moved
 
     def _outline_fits(self, image, pose, level=None):
         """(fraction of the part's outline seen from ``pose`` within 1 px of an edge of
@@ -580,11 +636,15 @@ class PartAlignedEstimator:
 
     def _track_and_fit(self, image):
         """On the helper thread: :meth:`_track_frame`, the pose it gives and that pose's
-        outline fits (None, None, None where it lost the track; no fits with the check off)."""
+        outline fits (None, None, None where it lost the track; no fits with the check off);
+        also the refinement of the pose that goes out if the frame counts (``_refined``: the
+        warp, :meth:`_refined_warp` of it)."""
         best = self._track_frame(image)
         if best is None:
             return None, None, None
         pose = self._warp_pose(best[0])
+        if self._prior is not None:     # (beside the coarse stage's check, as the rest)
+            self._refined = (best[0],) + self._refined_warp(image, best[0])
         return best, pose, self._outline_fits(image, pose) if self.min_pose_outline else None
 
     def _track_frame(self, image):

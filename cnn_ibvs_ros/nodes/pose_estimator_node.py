@@ -53,7 +53,8 @@ from cnn_ibvs_ros.nodes.node_main import run_node
 from cnn_ibvs_ros.learning.checkpoint import CheckpointError, load_estimator
 from cnn_ibvs_ros.learning.classical import ClassicalEstimator
 from cnn_ibvs_ros.learning.crop_stage import load_crop_stage
-from cnn_ibvs_ros.learning.part_alignment import LOW_CONTRAST, PartAlignedEstimator
+from cnn_ibvs_ros.learning.part_alignment import (INTERIOR_WEIGHT, LOW_CONTRAST,
+                                                  PartAlignedEstimator)
 from cnn_ibvs_ros.learning.part_gate import PartGatedEstimator
 from cnn_ibvs_ros.core.estimate import CAMERA_FRAME, PART_FRAME
 from cnn_ibvs_ros.core.pose import pose4_from_site
@@ -126,6 +127,9 @@ class PoseEstimatorNode(Node):
             value = self.get_parameter(name).value
             if not 0.0 <= value < 1.0:
                 raise ValueError(f'parameter {name}={value}: must be in [0, 1)')
+        interior_weight = self.get_parameter('interior_weight').value
+        if not 0.0 <= interior_weight <= 1.0:
+            raise ValueError(f'parameter interior_weight={interior_weight}: must be in [0, 1]')
         for name in ('max_height_error', 'max_part_shift'):
             problem = _tolerance_problem(name, self.get_parameter(name).value)
             if problem:
@@ -194,6 +198,7 @@ class PoseEstimatorNode(Node):
             self._estimators['cnn_aligned'] = PartAlignedEstimator(
                 coarse, min_pose_outline=self.get_parameter('min_pose_outline').value,
                 min_fit_margin=self.get_parameter('min_fit_margin').value,
+                interior_weight=self.get_parameter('interior_weight').value,
                 max_height_error=self.get_parameter('max_height_error').value,
                 max_part_shift=self.get_parameter('max_part_shift').value)
         if method not in self._estimators:
@@ -273,6 +278,12 @@ class PoseEstimatorNode(Node):
             'than another registration of the same frame 3 px or more away (the frame fits two '
             'places about as well: a dim part in sensor noise); 0 = no check',
             ParameterType.PARAMETER_DOUBLE, True, 'in [0, 1)'))
+        self.declare_parameter('interior_weight', INTERIOR_WEIGHT, desc(
+            "method cnn_aligned: weight of the goal's edge points inside the part's top face "
+            '(its grooves and steps, whose shadows move with the light) in the refinement of '
+            'the pose that goes out, which moves it by at most 1 px and leaves the checks and '
+            'the track as they were; 1 = no refinement',
+            ParameterType.PARAMETER_DOUBLE, True, 'in [0, 1]'))
         self.declare_parameter('max_height_error', 0.005, desc(
             "method cnn_aligned: where the arm's joint_states and robot_description give the "
             "camera's height change since the goal image, a valid estimate's z is the goal's "
