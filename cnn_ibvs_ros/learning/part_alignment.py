@@ -168,10 +168,9 @@ FINE_RADII, FINE_SETTLE = (4.0, 3.0, 2.0, 1.5), 12
 # The refinement of an aligned estimate's pose (PartAlignedEstimator._refined_warp): the goal's
 # points further than OUTLINE_BAND_PX from the part's fitted outline (the grooves and steps in
 # its top face, whose edges are those of the shadows in them and move with the light) weigh
-# interior_weight (by default INTERIOR_WEIGHT); at full resolution, searched REFINE_LEVELS
+# interior_weight (by default INTERIOR_WEIGHT); at full resolution, searched REFINE_RADII px
 # wide; kept where it moves no point by more than REFINE_PX.
-OUTLINE_BAND_PX, INTERIOR_WEIGHT, REFINE_PX = 4.0, 0.25, 1.0
-REFINE_LEVELS = ((1, (1.5,)),)
+OUTLINE_BAND_PX, INTERIOR_WEIGHT, REFINE_PX, REFINE_RADII = 4.0, 0.25, 1.0, (1.5,)
 # The chamfer search around the CNN's motion: rotations (rad), scales (the CNN's z is its
 # weakest axis: 12 % is ~35 mm at 0.3 m), shifts (px), points scored, starts kept; the margin
 # (px) of the image searched around the starts.
@@ -346,7 +345,6 @@ class PartAlignedEstimator:
         self._place = None      # the part's place in the base at the lock's acquisition
         self._goal = None       # (CNN goal pose, edge points and normals (centred px), intrinsics)
         self._prior = None      # the goal's points' weights in the refinement, None: none
-        self._refined = None    # (a tracked warp, _refined_warp of it) from the helper thread
         self._track = None      # the last two accepted warps (centred px; the first may be None)
         self._acquired_inliers = 0.0    # the inlier fraction of the last acquisition
         self._last_good = None  # the warp of the last aligned estimate that passed the check
@@ -455,28 +453,28 @@ class PartAlignedEstimator:
             if not self.last_stats.get('tracked'):     # (acquired: where the part lies)
                 self._place = (None if self._arm is None
                                else part_place(self._arm, estimate.pose))
-            if self._prior is not None:
-                accepted, done = self._track[1], self._refined
-                warp, moved = (done[1:] if done is not None and done[0] is accepted
-                               else self._refined_warp(image, accepted))
-                self.last_stats['refined_px'] = moved
+            if self._prior is not None and 'refined_px' not in self.last_stats:
+                warp, self.last_stats['refined_px'] = self._refined_warp(image, self._track[1])
                 pose = self._warp_pose(warp)
                 estimate = dataclasses.replace(
                     estimate, pose=pose if self._height is None else self._at_arm_z(pose))
         self.last_stats['seconds'] = time.perf_counter() - t0
         return estimate
 
-    def _refined_warp(self, image, warp):
+    def _refined_warp(self, image, warp, level=None):
         """(The accepted ``warp`` refined with the goal's points inside the part's top face
         weighing ``interior_weight`` (the edges of the grooves' shadows move with the light
         and bias the heading), or ``warp`` itself where that moves a point by more than
         :data:`REFINE_PX` or finds too few edges; how far it moved the points, px, inf: too
         few edges).  Only the pose that goes out moves: the checks, the track and the lock's
-        place keep ``warp``."""
+        place keep ``warp``.  ``level``: a full-resolution level of :meth:`_search_region`
+        around the goal's points at ``warp`` (the registration's own; None: computed here)."""
         _, points, normals, k = self._goal
         here = points @ warp[:, :2].T + warp[:, 2]
-        result = register(points, normals, self._search_region(image, [here], k, REFINE_LEVELS),
-                          warp, TRACK_SETTLE, TRACK_SETTLED_PX, self._prior)
+        if level is None:
+            level = self._search_region(image, [here], k, ((1, REFINE_RADII),))[0]
+        result = register(points, normals, [level[:4] + (REFINE_RADII,)], warp, TRACK_SETTLE,
+                          TRACK_SETTLED_PX, self._prior)
         moved = (np.inf if result is None else
                  float(np.max(np.linalg.norm(points @ result[0][:, :2].T + result[0][:, 2] - here,
                                              axis=1))))
@@ -539,7 +537,7 @@ class PartAlignedEstimator:
             predicted = self._warp_pose(self._predicted_warp())
             tracking = self._helper().submit(self._track_and_fit, image)
             check = near(image, predicted)
-            best, pose, fits = tracking.result()
+            best, pose, fits, refined = tracking.result()
             if best is not None:
                 stats.update(inliers=best[1], rms_px=best[2])
                 if not check.valid:
@@ -547,6 +545,8 @@ class PartAlignedEstimator:
                     return check, None
                 self._track = (self._track[1], best[0])
                 stats.update(aligned=True, tracked=True)
+                if refined is not None:     # (the checks have the plain pose's fits)
+                    pose, stats['refined_px'] = self._warp_pose(refined[0]), refined[1]
                 return (Estimate(pose, True, check.confidence, PART_FRAME, ALIGNED_SIGMA ** 2),
                         fits)
         estimate = self.cnn.estimate(image)
@@ -558,7 +558,7 @@ class PartAlignedEstimator:
             self._track = None
             return self._recover(image, near, coarse_pose) or (estimate, None)
         if tracked and near is None:
-            best = self._track_frame(image)
+            best = self._track_frame(image)[0]
             stats['tracked'] = best is not None
         if best is None:
             best = self._acquire(image, estimate.pose)
@@ -635,23 +635,24 @@ class PartAlignedEstimator:
         return self._pool
 
     def _track_and_fit(self, image):
-        """On the helper thread: :meth:`_track_frame`, the pose it gives and that pose's
-        outline fits (None, None, None where it lost the track; no fits with the check off);
-        also the refinement of the pose that goes out if the frame counts (``_refined``: the
-        warp, :meth:`_refined_warp` of it)."""
-        best = self._track_frame(image)
+        """On the helper thread: :meth:`_track_frame`, the pose it gives, that pose's
+        outline fits and the refinement of the pose that goes out if the frame counts
+        (:meth:`_refined_warp`, on the registration's own gradients; None with
+        ``interior_weight`` 1); (None,) * 4 where it lost the track; no fits with the check off."""
+        best, level = self._track_frame(image)
         if best is None:
-            return None, None, None
+            return None, None, None, None
         pose = self._warp_pose(best[0])
-        if self._prior is not None:     # (beside the coarse stage's check, as the rest)
-            self._refined = (best[0],) + self._refined_warp(image, best[0])
-        return best, pose, self._outline_fits(image, pose) if self.min_pose_outline else None
+        refined = None if self._prior is None else self._refined_warp(image, best[0], level)
+        return (best, pose, self._outline_fits(image, pose) if self.min_pose_outline else None,
+                refined)
 
     def _track_frame(self, image):
         """Tracking: the registration from the last two warps' motion continued, not bound
         to the CNN (which may go wild in a new light while the part's own edges are followed
-        frame to frame); None where it has fewer inliers than its acquisition allows or moves
-        the part in the arm's base (:meth:`_slid`): a wrong branch, acquire again."""
+        frame to frame), and the full-resolution level it registered on; None (and the level)
+        where it has fewer inliers than its acquisition allows or moves the part in the arm's
+        base (:meth:`_slid`): a wrong branch, acquire again."""
         _, points, _, k = self._goal
         warp = self._predicted_warp()
         pyramid = self._search_region(image, [points @ warp[:, :2].T + warp[:, 2]], k,
@@ -660,8 +661,8 @@ class PartAlignedEstimator:
         if best is not None and (best[1] < max(self.min_inliers,
                                                self._acquired_inliers - TRACK_INLIER_DROP)
                                  or self._slid(best[0])):
-            return None
-        return best
+            best = None
+        return best, pyramid[-1]
 
     def _recover(self, image, near, cnn_pose=None):
         """Where nothing near the CNN passes the outline check (the coarse stage refused the
